@@ -1,0 +1,129 @@
+"""Capture files: every chunk received, with its host receive time; append-only.
+
+Layout (little-endian):
+
+    file   = magic "RIGCAP" 0x00 0x01, u32 n, n bytes of JSON metadata, records...
+    record = u8 kind, u8 channel, u16 length, f64 t_host, payload[length], u32 crc
+
+`crc` is CRC-32 (zlib) over the record's header and payload. Each record is
+written whole and flushed, so a killed process leaves a file that reads back
+to its last complete record; the reader reports a torn tail instead of
+failing. Replay feeds the recorded chunks through the same decoder as live.
+"""
+
+from __future__ import annotations
+
+import json
+import struct
+import zlib
+from collections.abc import Iterator
+from dataclasses import dataclass
+from enum import IntEnum
+from pathlib import Path
+from typing import BinaryIO
+
+MAGIC = b"RIGCAP\x00\x01"
+REC = struct.Struct("<BBHd")
+CRC = struct.Struct("<I")
+MAX_CHUNK = 0xFFFF
+
+
+class Kind(IntEnum):
+    UART_RX = 1  # bytes read from a serial port
+    UART_TX = 2  # bytes the host sent
+    CAN_RX = 3  # one CAN frame: u32 id+flags, data
+    EVENT = 4  # JSON: connect, disconnect, gap, note
+
+
+class CaptureError(ValueError):
+    pass
+
+
+@dataclass
+class Record:
+    kind: int
+    channel: int
+    t_host: float
+    payload: bytes
+
+
+class CaptureWriter:
+    def __init__(self, path: str | Path, meta: dict):
+        self.path = Path(path)
+        self._fh: BinaryIO = self.path.open("wb")
+        head = json.dumps(meta, sort_keys=True).encode()
+        self._fh.write(MAGIC + struct.pack("<I", len(head)) + head)
+        self._fh.flush()
+        self.records = 0
+
+    def write(self, kind: int, channel: int, t_host: float, payload: bytes) -> None:
+        view = memoryview(payload)
+        for off in range(0, max(len(view), 1), MAX_CHUNK):
+            part = view[off : off + MAX_CHUNK]
+            head = REC.pack(kind, channel, len(part), t_host)
+            crc = zlib.crc32(part, zlib.crc32(head)) & 0xFFFFFFFF
+            self._fh.write(head + part + CRC.pack(crc))
+            self.records += 1
+        self._fh.flush()
+
+    def event(self, t_host: float, **fields) -> None:
+        self.write(Kind.EVENT, 0, t_host, json.dumps(fields, sort_keys=True).encode())
+
+    def close(self) -> None:
+        if not self._fh.closed:
+            self._fh.close()
+
+    def __enter__(self) -> CaptureWriter:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+class CaptureReader:
+    """Reads records; stops cleanly at a torn tail (`truncated_tail` says how many bytes)."""
+
+    def __init__(self, path: str | Path):
+        self.path = Path(path)
+        self.truncated_tail = 0
+        self.damaged_at: int | None = None
+        with self.path.open("rb") as fh:
+            magic = fh.read(len(MAGIC))
+            if magic[:6] != MAGIC[:6]:
+                raise CaptureError(f"{self.path}: not a rig capture (bad magic)")
+            if magic != MAGIC:
+                raise CaptureError(
+                    f"{self.path}: capture format {magic[6]}.{magic[7]}, this rig reads 0.1"
+                )
+            (n,) = struct.unpack("<I", fh.read(4))
+            try:
+                self.meta = json.loads(fh.read(n))
+            except json.JSONDecodeError as e:
+                raise CaptureError(f"{self.path}: metadata is damaged: {e}") from e
+            self._start = fh.tell()
+
+    def __iter__(self) -> Iterator[Record]:
+        with self.path.open("rb") as fh:
+            fh.seek(self._start)
+            data = fh.read()
+        pos, end = 0, len(data)
+        while pos < end:
+            if end - pos < REC.size + CRC.size:
+                self.truncated_tail = end - pos
+                return
+            kind, channel, length, t_host = REC.unpack_from(data, pos)
+            stop = pos + REC.size + length + CRC.size
+            if stop > end:
+                self.truncated_tail = end - pos
+                return
+            body = data[pos : stop - CRC.size]
+            (crc,) = CRC.unpack_from(data, stop - CRC.size)
+            if zlib.crc32(body) & 0xFFFFFFFF != crc:
+                self.damaged_at = self._start + pos
+                raise CaptureError(f"{self.path}: record at byte {self.damaged_at} is damaged")
+            yield Record(kind, channel, t_host, bytes(body[REC.size :]))
+            pos = stop
+
+    @property
+    def size(self) -> int:
+        return self.path.stat().st_size

@@ -1,0 +1,335 @@
+"""Command line: `rig simulate | replay | run | emulate`."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shlex
+import signal
+import sys
+import time
+from pathlib import Path
+
+from . import __version__
+
+
+class UsageError(Exception):
+    """Bad input from the user: printed as one clear line, exit status 2."""
+
+
+def _motion(args):
+    from .emulator.motion import Trajectory, TrajectoryError
+    from .emulator.scenarios import scenario
+
+    if getattr(args, "trajectory", None):
+        try:
+            return Trajectory.from_csv(args.trajectory)
+        except TrajectoryError as e:
+            raise UsageError(str(e)) from e
+    try:
+        return scenario(args.scenario)
+    except ValueError as e:
+        raise UsageError(str(e)) from e
+
+
+def _rerun_sink(args, default_rrd: str | None = None):
+    from .viz import RerunSink, has_display
+
+    if getattr(args, "connect", None):
+        return RerunSink(connect=args.connect, memory_limit=args.memory_limit)
+    if getattr(args, "viewer", False):
+        if not has_display():
+            raise UsageError("--viewer needs a display (DISPLAY or WAYLAND_DISPLAY); use --rrd FILE")
+        return RerunSink(spawn=True, memory_limit=args.memory_limit)
+    rrd = getattr(args, "rrd", None) or default_rrd
+    return RerunSink(save=rrd) if rrd else None
+
+
+def _write_outputs(args, pipeline) -> dict:
+    from .pipeline import write_estimates_csv
+
+    summary = pipeline.summary()
+    if getattr(args, "estimates", None):
+        write_estimates_csv(args.estimates, pipeline.estimates(), args.method)
+    if getattr(args, "summary", None):
+        Path(args.summary).write_text(json.dumps(summary, indent=2) + "\n")
+    return summary
+
+
+def _print_link_summary(summary: dict, out=sys.stdout) -> None:
+    print(
+        f"frames received {summary['frames_ok']}, rejected {summary['frames_rejected']}, "
+        f"samples {summary['samples']}, samples lost {summary['samples_lost']}, "
+        f"bytes skipped {summary['bytes_skipped']}",
+        file=out,
+    )
+
+
+# ------------------------------------------------------------------ simulate
+
+
+def cmd_simulate(args) -> int:
+    from .emulator.config import default_rig
+    from .emulator.simulate import simulate
+
+    if args.duration <= 0:
+        raise UsageError("--duration must be > 0")
+    motion = _motion(args)
+    if args.duration > (motion.duration or float("inf")) + 1e-9:
+        print(f"note: the trajectory ends at {motion.duration} s; its last row is held", file=sys.stderr)
+    cfg = default_rig()
+    res = simulate(motion, cfg, args.duration, args.seed, capture=args.out, raw_uart=args.raw_uart,
+                   meta={"scenario": args.scenario,
+                         "trajectory": str(args.trajectory) if args.trajectory else None})  # fmt: skip
+    if args.truth:
+        res.truth.write_csv(args.truth)
+    print(f"{res.messages} messages, {res.wire_bytes} UART bytes, {len(res.truth.t)} samples"
+          f" -> {args.out}" + (f", truth {args.truth}" if args.truth else ""))  # fmt: skip
+    return 0
+
+
+# ------------------------------------------------------------------ replay
+
+
+def _progress(done: int, total: int, start: float) -> None:
+    if not sys.stderr.isatty() or total <= 0:
+        return
+    frac = done / total
+    bar = "#" * int(30 * frac)
+    sys.stderr.write(f"\rreplay [{bar:<30}] {100 * frac:5.1f}%  {time.monotonic() - start:5.1f}s")
+    if done >= total:
+        sys.stderr.write("\n")
+    sys.stderr.flush()
+
+
+def cmd_replay(args) -> int:
+    from .capture import CaptureError, CaptureReader, Kind
+    from .pipeline import Pipeline
+
+    if not args.capture and not args.raw_uart:
+        raise UsageError("replay needs a CAPTURE or --raw-uart FILE")
+    pipeline = Pipeline(rerun=_rerun_sink(args))
+    start = time.monotonic()
+    try:
+        if args.raw_uart:
+            path = Path(args.raw_uart)
+            if not path.is_file():
+                raise UsageError(f"{path}: no such file")
+            total = path.stat().st_size
+            with path.open("rb") as fh:
+                done = 0
+                while chunk := fh.read(1 << 16):
+                    pipeline.feed_uart(chunk, float("nan"))
+                    done += len(chunk)
+                    _progress(done, total, start)
+            tail = 0
+        else:
+            try:
+                reader = CaptureReader(args.capture)
+                records = list(reader)
+            except FileNotFoundError as e:
+                raise UsageError(f"{args.capture}: no such file") from e
+            except CaptureError as e:
+                raise UsageError(str(e)) from e
+            for i, rec in enumerate(records):
+                if rec.kind == Kind.UART_RX:
+                    pipeline.feed_uart(rec.payload, rec.t_host)
+                if i % 512 == 0 or i == len(records) - 1:
+                    _progress(i + 1, len(records), start)
+            tail = reader.truncated_tail
+    finally:
+        pipeline.finish()
+    summary = _write_outputs(args, pipeline)
+    _print_link_summary(summary)
+    if tail:
+        print(f"note: the capture ends in a torn record ({tail} bytes ignored)", file=sys.stderr)
+    if pipeline.unaligned_time:
+        print("note: a raw UART dump has no receive times; nodes are aligned on their first sample",
+              file=sys.stderr)  # fmt: skip
+    return 0
+
+
+# ------------------------------------------------------------------ run
+
+
+def cmd_run(args) -> int:
+    from .capture import CaptureWriter
+    from .host import Session
+    from .pipeline import Pipeline
+    from .transport.serial_link import SerialLink, SerialLinkError
+
+    if args.can:
+        raise UsageError("--can: the CAN link lands with the CAN mapping (protocol/SPEC.md, section 6)")
+    emulator = None
+    clock_t0 = time.monotonic()
+    if args.emulate:
+        from .emulator.config import default_rig
+        from .emulator.pty_link import PtyEmulator
+        from .emulator.rig import EmulatedRig
+
+        args.scenario, args.trajectory = args.emulate, None
+        rig = EmulatedRig(default_rig(), _motion(args), seed=args.seed, record_truth=True)
+        emulator = PtyEmulator(rig, t0=clock_t0).start()
+        port = emulator.path
+        print(f"emulated rig ({args.emulate}) on {port}", file=sys.stderr)
+    else:
+        port = args.serial
+    default_rrd = None if (args.viewer or args.connect) else args.rrd
+    sink = _rerun_sink(args, default_rrd)
+    pipeline = Pipeline(rerun=sink)
+    capture = None
+    if args.record:
+        capture = CaptureWriter(args.record, {"rig": __version__, "source": "run", "link": "uart",
+                                              "port": port, "baud": args.baud})  # fmt: skip
+    try:
+        link = SerialLink(port, args.baud)
+    except SerialLinkError as e:
+        raise UsageError(str(e)) from e
+    session = Session(link, pipeline, capture, t0=clock_t0)
+    signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
+    interrupted = False
+    try:
+        session.start_streaming()
+        session.run(args.duration)
+    except KeyboardInterrupt:
+        interrupted = True
+    finally:
+        link.close()
+        if emulator is not None:
+            emulator.close()
+        if capture is not None:
+            capture.close()
+        pipeline.finish()
+    summary = _write_outputs(args, pipeline)
+    _print_link_summary(summary)
+    if emulator is not None:
+        if emulator.error is not None:
+            raise emulator.error
+        _print_truth_summary(pipeline, emulator.rig, args)
+    if args.rrd and sink is not None:
+        print(f"rerun recording: {Path(args.rrd).resolve()}")
+        print(f"open it with:    {shlex.quote(sys.executable)} -m rerun {shlex.quote(args.rrd)}")
+    return 130 if interrupted else 0
+
+
+def _print_truth_summary(pipeline, rig, args) -> None:
+    from .evaluate import compare, format_table
+
+    truth = rig.truth_table()
+    est = pipeline.estimates()
+    if len(truth.t) < 2 or len(est) == 0:
+        print("no estimates: too little data", file=sys.stderr)
+        return
+    cmp = compare(est, truth)
+    print(f"\nestimate error against the emulator's truth ({cmp['rows']} valid rows), m/s^2 and rad/s:")
+    print(format_table(cmp))
+    if args.truth_json:
+        Path(args.truth_json).write_text(json.dumps(cmp, indent=2) + "\n")
+
+
+# ------------------------------------------------------------------ emulate
+
+
+def cmd_emulate(args) -> int:
+    from .emulator.config import default_rig
+    from .emulator.pty_link import PtyEmulator
+    from .emulator.rig import EmulatedRig
+
+    if args.link != "pty":
+        raise UsageError(f"--link {args.link}: only pty for now (slcan and socketcand follow the CAN mapping)")
+    rig = EmulatedRig(default_rig(), _motion(args), seed=args.seed)
+    with PtyEmulator(rig) as emu:
+        print(f"emulated rig ({args.scenario}) on {emu.path}", flush=True)
+        print(f"connect with: rig run --serial {emu.path}", flush=True)
+        try:
+            end = time.monotonic() + args.duration if args.duration else None
+            while end is None or time.monotonic() < end:
+                time.sleep(0.2)
+                if emu.error is not None:
+                    raise emu.error
+        except KeyboardInterrupt:
+            pass
+    return 0
+
+
+# ------------------------------------------------------------------ parser
+
+
+def _add_motion(p: argparse.ArgumentParser) -> None:
+    g = p.add_mutually_exclusive_group(required=True)
+    g.add_argument("--scenario", help="built-in motion: static[:ROLL,PITCH[,YAW]], tilted, sway")
+    g.add_argument("--trajectory", type=Path, help="trajectory CSV: t,fx,fy,fz,wx,wy,wz")
+
+
+def _add_rerun(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--rrd", help="save the rerun recording to this .rrd file")
+    p.add_argument("--viewer", action="store_true", help="spawn the rerun viewer (needs a display)")
+    p.add_argument("--connect", metavar="URL", help="send to a running viewer, e.g. rerun+http://127.0.0.1:9876/proxy")
+    p.add_argument("--memory-limit", default="1GiB", help="viewer memory limit (default 1GiB)")
+
+
+def _add_outputs(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--estimates", help="write estimates CSV (t,fx,fy,fz,wx,wy,wz,valid,...)")
+    p.add_argument("--method", choices=("ls", "four-point"), default="ls",
+                   help="estimate in the first columns of --estimates (default ls)")
+    p.add_argument("--summary", help="write the decoder's summary JSON")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="rig", description=__doc__.split("\n")[0] + " " + (
+        "Bench software for a gyro-free IMU made of three spinning discs."))  # fmt: skip
+    p.add_argument("--version", action="version", version=f"rig {__version__}")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    s = sub.add_parser("simulate", help="run the emulated rig offline into a capture and a truth file")
+    _add_motion(s)
+    s.add_argument("--duration", type=float, required=True, help="seconds of emulated time")
+    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--out", required=True, help="capture file to write")
+    s.add_argument("--truth", help="truth CSV to write")
+    s.add_argument("--raw-uart", help="also write the exact UART byte stream")
+    s.set_defaults(func=cmd_simulate)
+
+    r = sub.add_parser("replay", help="decode and estimate from a capture or a raw UART dump")
+    r.add_argument("capture", nargs="?", help="capture file (from rig simulate or rig run --record)")
+    r.add_argument("--raw-uart", help="a raw UART byte dump instead of a capture")
+    _add_outputs(r)
+    r.add_argument("--rrd", help="save the rerun recording to this .rrd file")
+    r.set_defaults(func=cmd_replay, viewer=False, connect=None, memory_limit="1GiB")
+
+    u = sub.add_parser("run", help="connect to a rig (real or emulated) and stream it live")
+    g = u.add_mutually_exclusive_group(required=True)
+    g.add_argument("--serial", metavar="PORT", help="serial port or pyserial URL")
+    g.add_argument("--can", metavar="INTERFACE:CHANNEL", help="python-can interface and channel")
+    g.add_argument("--emulate", metavar="SCENARIO", help="run the emulated rig on a pty")
+    u.add_argument("--baud", type=int, default=3_000_000)
+    u.add_argument("--duration", type=float, help="stop after this many seconds (default: Ctrl-C)")
+    u.add_argument("--record", help="capture every received byte to this file")
+    u.add_argument("--seed", type=int, default=0, help="emulator seed (with --emulate)")
+    u.add_argument("--truth-json", help="with --emulate: write the error against truth as JSON")
+    _add_rerun(u)
+    _add_outputs(u)
+    u.set_defaults(func=cmd_run)
+
+    e = sub.add_parser("emulate", help="run the emulated prototype alone and print where to connect")
+    e.add_argument("--link", choices=("pty", "slcan", "socketcand"), default="pty")
+    e.add_argument("--scenario", default="static")
+    e.add_argument("--trajectory", type=Path)
+    e.add_argument("--seed", type=int, default=0)
+    e.add_argument("--duration", type=float, help="stop after this many seconds (default: Ctrl-C)")
+    e.set_defaults(func=cmd_emulate)
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.func(args)
+    except UsageError as e:
+        print(f"rig {args.command}: error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,95 @@
+"""Body motion for the emulator: specific force and angular rate in the body frame.
+
+Body frame: X forward, Y left, Z up. Specific force `f = a - g` (what an ideal
+accelerometer reads), so a body at rest and level reads f = (0, 0, +g).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+G = 9.80665  # standard gravity, m/s^2
+TRAJECTORY_COLUMNS = ("t", "fx", "fy", "fz", "wx", "wy", "wz")
+
+
+class Motion:
+    """Vectorised: `state(t)` -> (f, w), each of shape (len(t), 3)."""
+
+    duration: float | None = None  # seconds, or None when the motion is unbounded
+
+    def state(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        raise NotImplementedError
+
+
+def gravity_in_body(roll_deg: float, pitch_deg: float, yaw_deg: float = 0.0) -> np.ndarray:
+    """Specific force of a body at rest at the given Z-Y-X Euler angles (aerospace order)."""
+    r, p = np.radians(roll_deg), np.radians(pitch_deg)
+    # f_body = R_nb^T (0, 0, g), with yaw irrelevant for gravity.
+    return G * np.array([-np.sin(p), np.sin(r) * np.cos(p), np.cos(r) * np.cos(p)])
+
+
+@dataclass
+class Static(Motion):
+    roll_deg: float = 0.0
+    pitch_deg: float = 0.0
+    yaw_deg: float = 0.0
+
+    def state(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        f = np.broadcast_to(gravity_in_body(self.roll_deg, self.pitch_deg, self.yaw_deg), (len(t), 3))
+        return f.copy(), np.zeros((len(t), 3))
+
+
+class TrajectoryError(ValueError):
+    pass
+
+
+class Trajectory(Motion):
+    """Rows of t,fx,fy,fz,wx,wy,wz; linear interpolation between rows, held at the ends."""
+
+    def __init__(self, table: np.ndarray):
+        if table.ndim != 2 or table.shape[1] != 7:
+            raise TrajectoryError(f"trajectory needs 7 columns {TRAJECTORY_COLUMNS}, got {table.shape}")
+        if len(table) < 2:
+            raise TrajectoryError("trajectory needs at least two rows")
+        if not np.all(np.isfinite(table)):
+            bad = int(np.argwhere(~np.isfinite(table))[0, 0])
+            raise TrajectoryError(f"trajectory row {bad + 1} has a non-finite value")
+        if np.any(np.diff(table[:, 0]) <= 0):
+            bad = int(np.argmax(np.diff(table[:, 0]) <= 0))
+            raise TrajectoryError(f"trajectory time must increase: row {bad + 2} (t={table[bad + 1, 0]})")
+        self.table = table
+        self.duration = float(table[-1, 0])
+
+    @classmethod
+    def from_csv(cls, path: str | Path) -> Trajectory:
+        path = Path(path)
+        try:
+            with path.open() as fh:
+                header = [c.strip() for c in fh.readline().strip().split(",")]
+                if header[:7] != list(TRAJECTORY_COLUMNS):
+                    raise TrajectoryError(
+                        f"{path}: header must start with {','.join(TRAJECTORY_COLUMNS)}, got {','.join(header)}"
+                    )
+                table = np.loadtxt(fh, delimiter=",", ndmin=2, usecols=range(7))
+        except (OSError, ValueError) as e:
+            if isinstance(e, TrajectoryError):
+                raise
+            raise TrajectoryError(f"{path}: {e}") from e
+        try:
+            return cls(table)
+        except TrajectoryError as e:
+            raise TrajectoryError(f"{path}: {e}") from e
+
+    def state(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        tt = self.table[:, 0]
+        cols = [np.interp(t, tt, self.table[:, i]) for i in range(1, 7)]
+        out = np.stack(cols, axis=1)
+        return out[:, :3], out[:, 3:]
+
+
+def write_trajectory(path: str | Path, t: np.ndarray, f: np.ndarray, w: np.ndarray) -> None:
+    table = np.column_stack([t, f, w])
+    np.savetxt(path, table, delimiter=",", header=",".join(TRAJECTORY_COLUMNS), comments="", fmt="%.9g")

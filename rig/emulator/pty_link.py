@@ -1,0 +1,106 @@
+"""The emulated rig behind a real pseudo-terminal, in real time.
+
+The emulator writes UART frames to the pty's master side; any program opens
+the slave side (`path`) as it would open a USB-serial adapter. Like a real
+UART, the emulator never blocks. A pty buffers only a few KiB, much less
+than a USB-serial adapter and the kernel's tty layer do, so the emulator
+keeps its own bounded queue of `TX_QUEUE_BYTES` in front of it (about 2 s at
+full rate); bytes that overflow it are dropped and counted
+(`tx_dropped_bytes`), and the host sees the CRC errors and the gaps.
+"""
+
+from __future__ import annotations
+
+import errno
+import os
+import threading
+import time
+import tty
+
+from ..protocol.uart import UartDecoder, frame
+from .rig import EmulatedRig
+
+TICK_S = 0.002
+TX_QUEUE_BYTES = 256 * 1024
+
+
+class PtyEmulator:
+    def __init__(self, rig: EmulatedRig, clock=time.monotonic, t0: float | None = None):
+        self.rig = rig
+        self.clock = clock
+        self.t0 = clock() if t0 is None else t0
+        self.master, self._slave = os.openpty()
+        tty.setraw(self._slave)  # no echo, no line discipline before the client opens it
+        os.set_blocking(self.master, False)
+        self.path = os.ttyname(self._slave)
+        self.rx = UartDecoder()
+        self.tx_dropped_bytes = 0
+        self.bytes_written = 0
+        self._queue = bytearray()
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="pty-emulator", daemon=True)
+        self.error: BaseException | None = None
+
+    def now(self) -> float:
+        return self.clock() - self.t0
+
+    def start(self) -> PtyEmulator:
+        os.write(self.master, b"\x00")  # flush whatever a receiver half-holds
+        self._thread.start()
+        return self
+
+    def _write(self, data: bytes) -> None:
+        room = TX_QUEUE_BYTES - len(self._queue)
+        if len(data) > room:
+            self.tx_dropped_bytes += len(data) - room
+            data = data[:room]
+        self._queue += data
+        if not self._queue:
+            return
+        try:
+            n = os.write(self.master, self._queue)
+        except BlockingIOError:
+            n = 0
+        except OSError as e:
+            if e.errno != errno.EIO:  # EIO: nobody has the slave open right now
+                raise
+            n = 0
+        self.bytes_written += n
+        del self._queue[:n]
+
+    def _read_commands(self, now: float) -> None:
+        try:
+            data = os.read(self.master, 4096)
+        except (BlockingIOError, OSError):
+            return
+        for header, msg in self.rx.feed(data, now):
+            self.rig.receive(now, header, msg)
+
+    def _run(self) -> None:
+        try:
+            while not self._stop.is_set():
+                now = self.now()
+                self._read_commands(now)
+                self._write(b"".join(frame(em.message) for em in self.rig.advance(now)))
+                time.sleep(TICK_S)
+        except BaseException as e:  # surfaced to the owner through .error
+            self.error = e
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(timeout=5)
+
+    def close(self) -> None:
+        self.stop()
+        for fd in (self.master, self._slave):
+            try:
+                os.close(fd)
+            except OSError:
+                pass
+
+    def __enter__(self) -> PtyEmulator:
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.close()

@@ -1,0 +1,71 @@
+"""Estimates against truth: per-axis error of least squares, four-point and the fixed triad."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .emulator.truth import TruthTable
+from .estimator.online import AXIS_NAMES, Estimates
+
+
+def triad_estimate(truth: TruthTable, t_out: np.ndarray, window_s: float) -> np.ndarray:
+    """The fixed triad's reading, averaged over the same window as the disc estimate."""
+    out = np.full((len(t_out), 3), np.nan)
+    for axis in range(3):
+        sel = truth.fixed_axis == axis
+        t, v = truth.t[sel], truth.fixed[sel]
+        if len(t) < 2:
+            continue
+        cs = np.concatenate(([0.0], np.cumsum(v)))
+        i0 = np.searchsorted(t, t_out - window_s / 2)
+        i1 = np.searchsorted(t, t_out + window_s / 2)
+        n = i1 - i0
+        with np.errstate(invalid="ignore", divide="ignore"):
+            out[:, axis] = np.where(n > 0, (cs[i1] - cs[i0]) / n, np.nan)
+    return out
+
+
+def truth_at(truth: TruthTable, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    f = np.column_stack([np.interp(t, truth.t, truth.f[:, i]) for i in range(3)])
+    w = np.column_stack([np.interp(t, truth.t, truth.w[:, i]) for i in range(3)])
+    return f, w
+
+
+def _stats(err: np.ndarray) -> dict[str, float]:
+    e = err[np.isfinite(err)]
+    if len(e) == 0:
+        return {"mean": math.nan, "std": math.nan, "n": 0}
+    return {"mean": float(np.mean(e)), "std": float(np.std(e)), "n": int(len(e))}
+
+
+def compare(est: Estimates, truth: TruthTable, settle_s: float = 0.0) -> dict:
+    """Per-axis error stats over valid rows inside the truth's time span."""
+    ok = est.valid & (est.t >= truth.t[0] + settle_s) & (est.t <= truth.t[-1])
+    t = est.t[ok]
+    f_true, w_true = truth_at(truth, t)
+    rate = np.nanmedian(est.disc_rate) if np.isfinite(est.disc_rate).any() else 100.0
+    triad = triad_estimate(truth, t, 2 * math.pi / rate)
+    out: dict = {"rows": int(ok.sum())}
+    for i, ax in enumerate(AXIS_NAMES):
+        out[f"f{ax}"] = {
+            "least_squares": _stats(est.f[ok, i] - f_true[:, i]),
+            "four_point": _stats(est.f4[ok, i] - f_true[:, i]),
+            "fixed_triad": _stats(triad[:, i] - f_true[:, i]),
+            "sigma_reported": float(np.nanmean(est.f_sigma[ok, i])) if ok.any() else math.nan,
+        }
+        out[f"w{ax}"] = _stats(est.w[ok, i] - w_true[:, i])
+    return out
+
+
+def format_table(cmp: dict) -> str:
+    lines = [f"{'axis':<5}{'method':<15}{'mean error':>14}{'std':>12}"]
+    for ax in AXIS_NAMES:
+        for method in ("four_point", "least_squares", "fixed_triad"):
+            s = cmp[f"f{ax}"][method]
+            lines.append(f"{'f' + ax:<5}{method:<15}{s['mean']:>14.2e}{s['std']:>12.2e}")
+    for ax in AXIS_NAMES:
+        s = cmp[f"w{ax}"]
+        lines.append(f"{'w' + ax:<5}{'gyro-free':<15}{s['mean']:>14.2e}{s['std']:>12.2e}")
+    return "\n".join(lines)

@@ -1,0 +1,178 @@
+"""Host-side view of each node: device info, counters, unwrapping and sample decoding.
+
+`NodeTracker.ingest` takes decoded messages in arrival order and returns, per
+node, new samples as physical arrays in host time. Per-batch bookkeeping is a
+Python loop over batches (32+ samples each); samples are decoded with numpy.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import defaultdict
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .protocol.messages import (
+    ANGLE_COUNTS,
+    FLAG_ENC_ERR,
+    FLAG_SAT,
+    Ack,
+    DeviceInfo,
+    Header,
+    Message,
+    SampleBatch,
+    Status,
+    TimesyncResp,
+    decode_batches,
+)
+from .timesync import ClockMap
+
+TWO_PI = 2.0 * math.pi
+MAX_PENDING_BATCHES = 4096  # batches held while a node's DEVICE_INFO is still missing
+
+
+def _signed32(x: int) -> int:
+    x &= 0xFFFFFFFF
+    return x - (1 << 32) if x & 0x80000000 else x
+
+
+@dataclass
+class NodeSamples:
+    """New samples of one node, physical units, host time."""
+
+    node: int
+    t: np.ndarray  # host time, s (sample instant)
+    t_dev: np.ndarray  # device time, s
+    index: np.ndarray  # unwrapped sample index
+    angle: np.ndarray  # encoder angle, rad in [0, 2pi), as read (no corrections)
+    accel: np.ndarray  # m/s^2
+    bad: np.ndarray  # bool: encoder error or saturation
+    segment: int  # increments when the node restarts
+
+
+@dataclass
+class NodeState:
+    node: int
+    info: DeviceInfo | None = None
+    status: Status | None = None
+    frames: int = 0
+    samples: int = 0
+    samples_lost: int = 0
+    messages_lost: int = 0  # from seq gaps, any message type
+    restarts: int = 0
+    flagged: int = 0
+    last_seq: int | None = None
+    last_end_index: int | None = None  # unwrapped index one past the last sample
+    last_t0: int | None = None  # unwrapped ticks
+    last_first: int | None = None
+    segment: int = 0
+    clock: ClockMap = field(default_factory=ClockMap)
+    pending: list[SampleBatch] = field(default_factory=list)
+    pending_dropped: int = 0
+    acks: list[Ack] = field(default_factory=list)
+    timesync: list[tuple[TimesyncResp, float]] = field(default_factory=list)
+
+    def summary(self) -> dict:
+        return {
+            "frames_ok": self.frames,
+            "samples": self.samples,
+            "samples_lost": self.samples_lost,
+            "messages_lost": self.messages_lost,
+            "restarts": self.restarts,
+            "samples_flagged": self.flagged,
+            "mcu_samples_dropped": self.status.samples_dropped if self.status else None,
+            "disc_axis": self.info.axis_name if self.info else None,
+            "waiting_for_info_dropped": self.pending_dropped,
+        }
+
+
+class NodeTracker:
+    def __init__(self) -> None:
+        self.nodes: dict[int, NodeState] = {}
+
+    def state(self, node: int) -> NodeState:
+        if node not in self.nodes:
+            self.nodes[node] = NodeState(node)
+        return self.nodes[node]
+
+    def ingest(self, received: list[tuple[Header, Message]], t_host: float) -> list[NodeSamples]:
+        by_node: dict[int, list[SampleBatch]] = defaultdict(list)
+        for h, m in received:
+            st = self.state(h.node)
+            self._count_seq(st, h.seq)
+            if isinstance(m, SampleBatch):
+                if st.info is None:
+                    if len(st.pending) >= MAX_PENDING_BATCHES:
+                        st.pending.pop(0)
+                        st.pending_dropped += 1
+                    st.pending.append(m)
+                else:
+                    by_node[m.node].append(m)
+            elif isinstance(m, DeviceInfo):
+                first = st.info is None
+                st.info = m
+                if first and st.pending:
+                    by_node[m.node][:0] = st.pending
+                    st.pending = []
+            elif isinstance(m, Status):
+                st.status = m
+            elif isinstance(m, Ack):
+                st.acks.append(m)
+            elif isinstance(m, TimesyncResp):
+                st.timesync.append((m, t_host))
+        return [self._decode(self.nodes[n], bs) for n, bs in by_node.items()]
+
+    def _count_seq(self, st: NodeState, seq: int) -> None:
+        if st.last_seq is not None:
+            st.messages_lost += (seq - st.last_seq - 1) & 0xFF
+        st.last_seq = seq
+
+    def _decode(self, st: NodeState, batches: list[SampleBatch]) -> NodeSamples:
+        info = st.info
+        assert info is not None
+        hz = float(info.timestamp_hz)
+        t0u = np.empty(len(batches), dtype=np.int64)
+        idxu = np.empty(len(batches), dtype=np.int64)
+        seg_of = np.empty(len(batches), dtype=np.int64)
+        for i, b in enumerate(batches):
+            st.frames += 1
+            if st.last_t0 is None:
+                t0, first = b.t0, b.first_index
+            else:
+                dt = _signed32(b.t0 - st.last_t0)
+                di = _signed32(b.first_index - st.last_first)
+                if dt < 0 or di < 0:  # the node restarted: a new segment
+                    st.restarts += 1
+                    st.segment += 1
+                    st.clock.reset()
+                    t0, first = b.t0, b.first_index
+                    st.last_end_index = None
+                else:
+                    t0, first = st.last_t0 + dt, st.last_first + di
+            if st.last_end_index is not None and first > st.last_end_index:
+                st.samples_lost += first - st.last_end_index
+            st.last_t0, st.last_first = t0, first
+            st.last_end_index = first + b.n
+            t0u[i], idxu[i], seg_of[i] = t0, first, st.segment
+            st.clock.observe((t0 + b.span) / hz, b.t_host)
+        d = decode_batches(batches, t0u, idxu)
+        st.samples += len(d.raw)
+        t_dev = d.ticks / hz
+        bad = (d.flags & (FLAG_ENC_ERR | FLAG_SAT)) != 0
+        st.flagged += int(bad.sum())
+        return NodeSamples(
+            node=st.node,
+            t=st.clock.to_host(t_dev),
+            t_dev=t_dev,
+            index=d.index,
+            # A count stands for its whole bin: take the bin's centre (SPEC 1).
+            angle=(d.angle.astype(np.float64) + 0.5 * (1 << (16 - info.encoder_bits)))
+            * (TWO_PI / ANGLE_COUNTS),
+            accel=d.raw.astype(np.float64) * info.scale,
+            bad=bad,
+            segment=st.segment,
+        )
+
+    def summary(self) -> dict:
+        return {str(n): s.summary() for n, s in sorted(self.nodes.items())}

@@ -1,0 +1,152 @@
+"""Wire bytes -> decoder -> node tracker -> estimator -> sinks, for live and replay alike.
+
+Live (`rig run`) and replay (`rig replay`) both push the same chunks with the
+same host times through `Pipeline.feed_uart`, so replay reproduces live.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .estimator.online import Estimates, OnlineEstimator
+from .nodes import NodeTracker
+from .protocol.uart import UartDecoder
+from .viz import RerunSink
+
+LINK_STATS_PERIOD = 0.5  # s of host time between link-health points
+
+
+@dataclass
+class _Rates:
+    t: float = float("nan")
+    frames: int = 0
+    rejected: int = 0
+    lost: int = 0
+
+
+@dataclass
+class Pipeline:
+    estimator: OnlineEstimator = field(default_factory=OnlineEstimator)
+    rerun: RerunSink | None = None
+    keep_estimates: bool = True
+    min_rows: int = 10  # compute once this many output rows are ready (values do not depend on it)
+    decoder: UartDecoder = field(default_factory=UartDecoder)
+    tracker: NodeTracker = field(default_factory=NodeTracker)
+
+    def __post_init__(self) -> None:
+        self.parts: list[Estimates] = []
+        self._rates = _Rates()
+        self.t_last = float("nan")
+        self.unaligned_time = False  # host times missing: nodes aligned on their first sample
+
+    def feed_uart(self, data: bytes, t_host: float) -> None:
+        self._process(self.decoder.feed(data, t_host), t_host)
+
+    def _process(self, received, t_host: float) -> None:
+        if not received:
+            return
+        if math.isnan(t_host):
+            self.unaligned_time = True
+        for ns in self.tracker.ingest(received, t_host):
+            info = self.tracker.nodes[ns.node].info
+            assert info is not None
+            self.estimator.add(ns, info)
+            if self.rerun is not None:
+                self.rerun.samples(info.axis_name, ns)
+        self._emit(self.estimator.update(self.min_rows))
+        if math.isfinite(t_host):
+            self.t_last = t_host
+            self._link_stats(t_host)
+
+    def _emit(self, est: Estimates) -> None:
+        if len(est):
+            if self.keep_estimates:
+                self.parts.append(est)
+            if self.rerun is not None:
+                self.rerun.estimates(est)
+
+    def _link_stats(self, t: float) -> None:
+        r = self._rates
+        if math.isnan(r.t):
+            r.t = t
+            return
+        dt = t - r.t
+        if dt < LINK_STATS_PERIOD:
+            return
+        frames, rejected = self.decoder.frames_ok, self.decoder.frames_rejected
+        lost = sum(s.samples_lost for s in self.tracker.nodes.values())
+        stats = {
+            "frames_per_s": (frames - r.frames) / dt,
+            "errors_per_s": (rejected - r.rejected) / dt,
+            "samples_lost": float(lost),
+        }
+        self._rates = _Rates(t, frames, rejected, lost)
+        if self.rerun is not None:
+            self.rerun.link(t, stats)
+
+    def finish(self) -> None:
+        self.decoder.flush()
+        self._emit(self.estimator.update(1))
+        if self.rerun is not None:
+            self.rerun.close()
+
+    def estimates(self) -> Estimates:
+        return Estimates.concat(self.parts)
+
+    def summary(self) -> dict:
+        d = self.decoder
+        nodes = self.tracker.summary()
+        return {
+            "frames_ok": d.frames_ok,
+            "frames_rejected": d.frames_rejected,
+            "rejected_by_verdict": {k: v for k, v in sorted(d.counts.items()) if k != "ok"},
+            "bytes_in": d.bytes_in,
+            "bytes_skipped": d.bytes_skipped,
+            "samples": sum(n["samples"] for n in nodes.values()),
+            "samples_lost": sum(n["samples_lost"] for n in nodes.values()),
+            "messages_lost": sum(n["messages_lost"] for n in nodes.values()),
+            "unknown_versions": {str(k): v for k, v in d.unknown_versions.items()},
+            "time_alignment": "first-sample" if self.unaligned_time else "host-receive-time",
+            "nodes": nodes,
+        }
+
+
+ESTIMATE_COLUMNS = (
+    "t,fx,fy,fz,wx,wy,wz,valid,fx_ls,fy_ls,fz_ls,fx_4p,fy_4p,fz_4p,sigma_fx,sigma_fy,sigma_fz,"
+    "dc_x,dc_y,dc_z,rate_x,rate_y,rate_z"
+)
+METHODS = ("ls", "four-point")
+
+
+def write_estimates_csv(path, e: Estimates, method: str = "ls") -> None:
+    """`method` picks which estimate fills fx,fy,fz; both follow in their own columns."""
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+    primary = e.f if method == "ls" else e.f4
+    valid = e.valid & np.all(np.isfinite(primary), axis=1)
+    table = np.column_stack([e.t, primary, e.w, valid.astype(np.float64), e.f, e.f4, e.f_sigma,
+                             e.dc, e.disc_rate])  # fmt: skip
+    fmt = ["%.6f"] + ["%.7g"] * 6 + ["%d"] + ["%.7g"] * 15
+    np.savetxt(path, table, delimiter=",", header=ESTIMATE_COLUMNS, comments="", fmt=fmt)
+
+
+def read_estimates_csv(path) -> Estimates:
+    with open(path) as fh:
+        header = fh.readline().strip().split(",")
+    want = ESTIMATE_COLUMNS.split(",")
+    if header[:8] != want[:8]:
+        raise ValueError(f"{path}: not an estimates CSV (header {','.join(header[:8])})")
+    tab = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
+    col = {name: i for i, name in enumerate(header)}
+
+    def cols(*names):
+        return np.column_stack([tab[:, col[n]] if n in col else np.full(len(tab), np.nan) for n in names])
+
+    return Estimates(
+        t=tab[:, 0], f=cols("fx_ls", "fy_ls", "fz_ls"), f_sigma=cols("sigma_fx", "sigma_fy", "sigma_fz"),
+        f4=cols("fx_4p", "fy_4p", "fz_4p"), w=cols("wx", "wy", "wz"), valid=tab[:, col["valid"]] > 0.5,
+        dc=cols("dc_x", "dc_y", "dc_z"), disc_rate=cols("rate_x", "rate_y", "rate_z"),
+    )  # fmt: skip

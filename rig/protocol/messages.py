@@ -1,0 +1,387 @@
+"""Messages of the rig wire protocol, version 1 (protocol/SPEC.md, sections 2 and 5).
+
+A message is header + payload + CRC-32. This module packs and unpacks
+messages; framing for each link lives beside it (`uart.py`).
+"""
+
+from __future__ import annotations
+
+import struct
+import zlib
+from dataclasses import dataclass, field
+from enum import IntEnum
+
+import numpy as np
+
+VERSION = 1
+HEADER = struct.Struct("<BBBBH")  # version, type, node, seq, length
+HEADER_SIZE = HEADER.size
+CRC_SIZE = 4
+MAX_PAYLOAD = 1014
+MAX_MESSAGE = HEADER_SIZE + MAX_PAYLOAD + CRC_SIZE
+MIN_MESSAGE = HEADER_SIZE + CRC_SIZE
+HOST_NODE = 0
+BROADCAST_NODE = 255
+
+SAMPLE_RECORD_SIZE = 5
+SAMPLES_HEADER = struct.Struct("<III")  # first_index, t0, span
+MAX_BATCH = (MAX_PAYLOAD - SAMPLES_HEADER.size) // SAMPLE_RECORD_SIZE
+ANGLE_COUNTS = 1 << 16
+ACCEL_BITS = 20
+FLAG_ENC_ERR = 1 << 0  # flag bits, after shifting the word right by ACCEL_BITS
+FLAG_SAT = 1 << 1
+
+
+class MsgType(IntEnum):
+    SAMPLES = 0x01
+    DEVICE_INFO = 0x02
+    STATUS = 0x03
+    TIMESYNC_REQ = 0x04
+    TIMESYNC_RESP = 0x05
+    COMMAND = 0x06
+    ACK = 0x07
+
+
+class Opcode(IntEnum):
+    START = 1
+    STOP = 2
+    GET_INFO = 3
+    GET_STATUS = 4
+    SET_ODR = 5
+    SET_RANGE = 6
+    SET_SPEED = 7
+    RESET_COUNTERS = 8
+
+
+class AckResult(IntEnum):
+    OK = 0
+    UNKNOWN_OPCODE = 1
+    BAD_ARGUMENT = 2
+    BAD_LENGTH = 3
+    NOT_ALLOWED = 4
+    UNSUPPORTED = 5
+
+
+class SensorPart(IntEnum):
+    EMULATED = 0
+    ADXL355 = 1
+    ADXL357 = 2
+    OTHER = 255
+
+
+DISC_AXIS_NAMES = "XYZ"
+
+
+class ProtocolError(ValueError):
+    """A message that cannot be accepted; `verdict` names the check it failed (SPEC 3)."""
+
+    def __init__(self, verdict: str, detail: str):
+        super().__init__(f"{verdict}: {detail}")
+        self.verdict = verdict
+
+
+def crc32(data: bytes | bytearray | memoryview) -> int:
+    """CRC-32/ISO-HDLC, the checksum of SPEC 2.1."""
+    return zlib.crc32(data) & 0xFFFFFFFF
+
+
+def pack_message(msg_type: int, node: int, seq: int, payload: bytes, version: int = VERSION) -> bytes:
+    if len(payload) > MAX_PAYLOAD:
+        raise ValueError(f"payload of {len(payload)} bytes exceeds MAX_PAYLOAD={MAX_PAYLOAD}")
+    head = HEADER.pack(version, msg_type, node, seq & 0xFF, len(payload))
+    body = head + payload
+    return body + struct.pack("<I", crc32(body))
+
+
+@dataclass(frozen=True, slots=True)
+class Header:
+    version: int
+    type: int
+    node: int
+    seq: int
+    length: int
+
+
+def check_message(raw: bytes | bytearray | memoryview) -> Header:
+    """Run the message-level checks of SPEC 3 in order; return the header or raise."""
+    size = len(raw)
+    if size < MIN_MESSAGE:
+        raise ProtocolError("short", f"{size} bytes, a message has at least {MIN_MESSAGE}")
+    version, mtype, node, seq, length = HEADER.unpack_from(raw, 0)
+    if HEADER_SIZE + length + CRC_SIZE != size:
+        raise ProtocolError("length", f"length field {length} but {size} bytes decoded")
+    (crc_wire,) = struct.unpack_from("<I", raw, size - CRC_SIZE)
+    if crc32(memoryview(raw)[: size - CRC_SIZE]) != crc_wire:
+        raise ProtocolError("crc", "checksum mismatch")
+    if version != VERSION:
+        raise ProtocolError("unknown_version", f"node {node} speaks version {version}, host {VERSION}")
+    if mtype not in _PAYLOAD_MIN:
+        raise ProtocolError("unknown_type", f"type 0x{mtype:02x}")
+    if length < _PAYLOAD_MIN[mtype]:
+        raise ProtocolError(
+            "malformed", f"{MsgType(mtype).name} payload {length} < {_PAYLOAD_MIN[mtype]} bytes"
+        )
+    if mtype == MsgType.SAMPLES and (length - SAMPLES_HEADER.size) % SAMPLE_RECORD_SIZE:
+        raise ProtocolError("malformed", f"SAMPLES payload {length} is not 12 + 5*n")
+    return Header(version, mtype, node, seq, length)
+
+
+# ---------------------------------------------------------------- payloads
+
+
+@dataclass(slots=True)
+class SampleBatch:
+    """One SAMPLES message, its records left packed until `decode_batches` (vectorised)."""
+
+    node: int
+    seq: int
+    first_index: int
+    t0: int
+    span: int
+    records: bytes  # n * 5 bytes
+    t_host: float = float("nan")
+
+    @property
+    def n(self) -> int:
+        return len(self.records) // SAMPLE_RECORD_SIZE
+
+    def payload(self) -> bytes:
+        return SAMPLES_HEADER.pack(self.first_index, self.t0, self.span) + self.records
+
+
+def pack_sample_records(angle: np.ndarray, raw: np.ndarray, flags: np.ndarray | int = 0) -> bytes:
+    """Pack arrays of u16 angle counts, 20-bit signed values and 4-bit flags into records."""
+    n = len(angle)
+    raw = np.asarray(raw, dtype=np.int64)
+    lo, hi = -(1 << (ACCEL_BITS - 1)), (1 << (ACCEL_BITS - 1)) - 1
+    if n and (raw.min() < lo or raw.max() > hi):
+        raise ValueError("accelerometer value outside 20-bit range")
+    word = (raw & 0xFFFFF) | (np.asarray(flags, dtype=np.int64) & 0xF) << ACCEL_BITS
+    out = np.empty((n, SAMPLE_RECORD_SIZE), dtype=np.uint8)
+    a = np.asarray(angle, dtype=np.int64) & 0xFFFF
+    out[:, 0] = a & 0xFF
+    out[:, 1] = a >> 8
+    out[:, 2] = word & 0xFF
+    out[:, 3] = (word >> 8) & 0xFF
+    out[:, 4] = (word >> 16) & 0xFF
+    return out.tobytes()
+
+
+def unpack_sample_records(records: bytes | np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Records -> (angle u16 counts, raw int32 value, flags uint8). Vectorised."""
+    b = np.frombuffer(records, dtype=np.uint8).reshape(-1, SAMPLE_RECORD_SIZE)
+    angle = b[:, 0].astype(np.uint16) | (b[:, 1].astype(np.uint16) << 8)
+    word = b[:, 2].astype(np.int32) | (b[:, 3].astype(np.int32) << 8) | (b[:, 4].astype(np.int32) << 16)
+    raw = ((word & 0xFFFFF) ^ 0x80000) - 0x80000  # sign-extend 20 bits
+    flags = (word >> ACCEL_BITS).astype(np.uint8)
+    return angle, raw.astype(np.int32), flags
+
+
+@dataclass(slots=True)
+class DeviceInfo:
+    node: int
+    fw_version: tuple[int, int, int] = (0, 1, 0)
+    sensor_part: int = SensorPart.EMULATED
+    disc_axis: int = 2
+    encoder_bits: int = 14
+    batch_size: int = 32
+    timestamp_hz: int = 1_000_000
+    odr_hz: float = 4000.0
+    scale: float = 3.9e-6 * 9.80665 * 4  # ADXL355 at +-8 g: 15.6 ug/LSB
+    range: float = 8 * 9.80665
+    radius_m: float = 0.005
+    mount_angle_rad: float = 0.0
+    tilt_rad: float = 0.0
+    filter_delay_s: float = 0.0
+    encoder_latency_s: float = 0.0
+    noise_density: float = 0.0
+    serial: int = 0
+
+    _S = struct.Struct("<BBBBBBHIfffffffffI")
+
+    def payload(self) -> bytes:
+        return self._S.pack(
+            *self.fw_version, self.sensor_part, self.disc_axis, self.encoder_bits,
+            self.batch_size, self.timestamp_hz, self.odr_hz, self.scale, self.range,
+            self.radius_m, self.mount_angle_rad, self.tilt_rad, self.filter_delay_s,
+            self.encoder_latency_s, self.noise_density, self.serial,
+        )  # fmt: skip
+
+    @classmethod
+    def unpack(cls, node: int, payload: bytes) -> DeviceInfo:
+        v = cls._S.unpack_from(payload, 0)
+        info = cls(node, tuple(v[0:3]), *v[3:])  # type: ignore[arg-type]
+        if info.disc_axis > 2:
+            raise ProtocolError("malformed", f"DEVICE_INFO disc_axis {info.disc_axis} not 0..2")
+        if not 1 <= info.encoder_bits <= 16:
+            raise ProtocolError("malformed", f"DEVICE_INFO encoder_bits {info.encoder_bits} not 1..16")
+        if info.timestamp_hz == 0 or not info.scale > 0 or not info.odr_hz > 0:
+            raise ProtocolError("malformed", "DEVICE_INFO timestamp_hz, scale and odr_hz must be > 0")
+        return info
+
+    @property
+    def axis_name(self) -> str:
+        return DISC_AXIS_NAMES[self.disc_axis]
+
+
+@dataclass(slots=True)
+class Status:
+    node: int
+    t_now: int = 0
+    uptime_ms: int = 0
+    samples_dropped: int = 0
+    tx_errors: int = 0
+    frames_sent: int = 0
+    disc_rate: float = 0.0
+    temperature_cC: int = -32768
+    flags: int = 0
+
+    _S = struct.Struct("<IIIIIfhH")
+
+    def payload(self) -> bytes:
+        return self._S.pack(
+            self.t_now, self.uptime_ms, self.samples_dropped, self.tx_errors,
+            self.frames_sent, self.disc_rate, self.temperature_cC, self.flags,
+        )  # fmt: skip
+
+    @classmethod
+    def unpack(cls, node: int, payload: bytes) -> Status:
+        return cls(node, *cls._S.unpack_from(payload, 0))
+
+
+@dataclass(slots=True)
+class TimesyncReq:
+    node: int
+    host_ns: int
+    _S = struct.Struct("<Q")
+
+    def payload(self) -> bytes:
+        return self._S.pack(self.host_ns)
+
+    @classmethod
+    def unpack(cls, node: int, payload: bytes) -> TimesyncReq:
+        return cls(node, *cls._S.unpack_from(payload, 0))
+
+
+@dataclass(slots=True)
+class TimesyncResp:
+    node: int
+    host_ns: int
+    t_rx: int
+    t_tx: int
+    _S = struct.Struct("<QII")
+
+    def payload(self) -> bytes:
+        return self._S.pack(self.host_ns, self.t_rx, self.t_tx)
+
+    @classmethod
+    def unpack(cls, node: int, payload: bytes) -> TimesyncResp:
+        return cls(node, *cls._S.unpack_from(payload, 0))
+
+
+@dataclass(slots=True)
+class Command:
+    node: int  # destination
+    opcode: int
+    args: bytes = b""
+
+    def payload(self) -> bytes:
+        return bytes([self.opcode]) + self.args
+
+    @classmethod
+    def unpack(cls, node: int, payload: bytes) -> Command:
+        return cls(node, payload[0], bytes(payload[1:]))
+
+    def f32_arg(self) -> float:
+        if len(self.args) != 4:
+            raise ProtocolError("malformed", f"{Opcode(self.opcode).name} takes one f32")
+        return struct.unpack("<f", self.args)[0]
+
+
+@dataclass(slots=True)
+class Ack:
+    node: int
+    opcode: int
+    cmd_seq: int
+    result: int
+    _S = struct.Struct("<BBBx")
+
+    def payload(self) -> bytes:
+        return self._S.pack(self.opcode, self.cmd_seq, self.result)
+
+    @classmethod
+    def unpack(cls, node: int, payload: bytes) -> Ack:
+        return cls(node, *cls._S.unpack_from(payload, 0))
+
+
+Message = SampleBatch | DeviceInfo | Status | TimesyncReq | TimesyncResp | Command | Ack
+
+_TYPE_OF = {
+    SampleBatch: MsgType.SAMPLES,
+    DeviceInfo: MsgType.DEVICE_INFO,
+    Status: MsgType.STATUS,
+    TimesyncReq: MsgType.TIMESYNC_REQ,
+    TimesyncResp: MsgType.TIMESYNC_RESP,
+    Command: MsgType.COMMAND,
+    Ack: MsgType.ACK,
+}
+_PAYLOAD_MIN = {
+    MsgType.SAMPLES: SAMPLES_HEADER.size + SAMPLE_RECORD_SIZE,
+    MsgType.DEVICE_INFO: DeviceInfo._S.size,
+    MsgType.STATUS: Status._S.size,
+    MsgType.TIMESYNC_REQ: TimesyncReq._S.size,
+    MsgType.TIMESYNC_RESP: TimesyncResp._S.size,
+    MsgType.COMMAND: 1,
+    MsgType.ACK: Ack._S.size,
+}
+
+
+def encode(msg: Message, seq: int) -> bytes:
+    """Message object -> message bytes (header, payload, CRC)."""
+    return pack_message(_TYPE_OF[type(msg)], msg.node, seq, msg.payload())
+
+
+def decode(raw: bytes | bytearray | memoryview, t_host: float = float("nan")) -> tuple[Header, Message]:
+    """Message bytes -> (header, message object). Raises ProtocolError with a SPEC 3 verdict."""
+    h = check_message(raw)
+    payload = bytes(memoryview(raw)[HEADER_SIZE : HEADER_SIZE + h.length])
+    if h.type == MsgType.SAMPLES:
+        first, t0, span = SAMPLES_HEADER.unpack_from(payload, 0)
+        return h, SampleBatch(h.node, h.seq, first, t0, span, payload[SAMPLES_HEADER.size :], t_host)
+    cls = _CLASS_OF[h.type]
+    return h, cls.unpack(h.node, payload)
+
+
+_CLASS_OF = {v: k for k, v in _TYPE_OF.items()}
+
+
+@dataclass
+class DecodedSamples:
+    """Samples of many batches of one node, as flat arrays (vectorised decode)."""
+
+    index: np.ndarray  # int64, unwrapped later by the node tracker
+    ticks: np.ndarray  # float64 device ticks (fractional: reconstructed sample instants)
+    angle: np.ndarray  # uint16 counts
+    raw: np.ndarray  # int32
+    flags: np.ndarray  # uint8
+    batch_start: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
+
+
+def decode_batches(batches: list[SampleBatch], t0_unwrapped: np.ndarray, index_unwrapped: np.ndarray) -> DecodedSamples:
+    """Decode the records of many batches at once.
+
+    `t0_unwrapped` and `index_unwrapped` are the batches' first-sample tick and
+    index after the node tracker unwrapped them (one entry per batch).
+    """
+    if not batches:
+        e = np.zeros(0)
+        return DecodedSamples(e.astype(np.int64), e, e.astype(np.uint16), e.astype(np.int32), e.astype(np.uint8))
+    counts = np.fromiter((b.n for b in batches), dtype=np.int64, count=len(batches))
+    spans = np.fromiter((b.span for b in batches), dtype=np.float64, count=len(batches))
+    angle, raw, flags = unpack_sample_records(b"".join(b.records for b in batches))
+    starts = np.concatenate(([0], np.cumsum(counts)[:-1]))
+    k = np.arange(counts.sum()) - np.repeat(starts, counts)  # index within batch
+    step = np.where(counts > 1, spans / np.maximum(counts - 1, 1), 0.0)
+    ticks = np.repeat(t0_unwrapped.astype(np.float64), counts) + k * np.repeat(step, counts)
+    index = np.repeat(index_unwrapped.astype(np.int64), counts) + k
+    return DecodedSamples(index, ticks, angle, raw, flags, starts)

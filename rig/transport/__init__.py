@@ -1,0 +1,1 @@
+"""Links to the nodes: one module per kind of link (serial now; CAN with the CAN mapping)."""

@@ -1,0 +1,74 @@
+"""The whole path: emulated discs -> real pty -> pyserial -> decoder -> estimator."""
+
+import time
+
+import numpy as np
+import pytest
+
+from rig.emulator.config import PAPER_SENSORS, default_rig
+from rig.emulator.motion import Static
+from rig.emulator.pty_link import PtyEmulator
+from rig.emulator.rig import EmulatedRig
+from rig.evaluate import compare
+from rig.host import Session
+from rig.pipeline import Pipeline
+from rig.transport.serial_link import SerialLink
+
+SPEEDUP = 3.0  # emulated seconds per real second: the test clock, shared by both sides
+
+
+def fast_clock():
+    start = time.monotonic()
+    return lambda: start + SPEEDUP * (time.monotonic() - start)
+
+
+@pytest.mark.slow
+def test_static_through_a_real_pty_removes_the_bias():
+    clock = fast_clock()
+    t0 = clock()
+    rig = EmulatedRig(default_rig(), Static(12.0, -7.0, 30.0), seed=7, record_truth=True)
+    pipeline = Pipeline()
+    with PtyEmulator(rig, clock=clock, t0=t0) as emu:
+        link = SerialLink(emu.path)
+        session = Session(link, pipeline, clock=clock, t0=t0, status_line=False)
+        session.start_streaming()
+        session.run(duration=12.0)
+        link.close()
+    pipeline.finish()
+    assert emu.error is None and emu.tx_dropped_bytes == 0
+    s = pipeline.summary()
+    # Stopping mid-frame leaves at most one truncated frame; nothing else may be rejected.
+    assert set(s["rejected_by_verdict"]) <= {"truncated"}, s["rejected_by_verdict"]
+    assert s["samples_lost"] == 0 and s["samples"] > 3 * 4000 * 10
+    truth = rig.truth_table()
+    cmp = compare(pipeline.estimates(), truth)
+    assert cmp["rows"] > 2000
+    for i, ax in enumerate("xyz"):
+        assert abs(cmp[f"f{ax}"]["least_squares"]["mean"]) < 1e-3, (ax, cmp[f"f{ax}"])
+        assert abs(cmp[f"f{ax}"]["four_point"]["mean"]) < 2e-3, (ax, cmp[f"f{ax}"])
+        # The fixed triad keeps its bias (plus its drift, 0.5 * slope * duration on average).
+        bias, slope, _ = PAPER_SENSORS[i]
+        triad = cmp[f"f{ax}"]["fixed_triad"]["mean"]
+        assert triad == pytest.approx(bias + slope * np.mean(truth.t), abs=0.01)
+
+
+def test_acks_come_back_over_the_pty():
+    from rig.protocol.messages import Ack, AckResult, Command, Opcode
+
+    rig = EmulatedRig(default_rig(), Static(), seed=1)
+    pipeline = Pipeline()
+    with PtyEmulator(rig) as emu:
+        link = SerialLink(emu.path)
+        session = Session(link, pipeline, status_line=False)
+        session.send(Command(2, Opcode.SET_ODR, np.float32(1000.0).tobytes()))
+        session.send(Command(2, Opcode.SET_ODR, np.float32(1234.0).tobytes()))
+        session.send(Command(3, 99))
+        end = time.monotonic() + 3
+        while time.monotonic() < end and len(pipeline.tracker.state(3).acks) < 1:
+            session.poll()
+        link.close()
+    acks2 = pipeline.tracker.state(2).acks
+    assert [a.result for a in acks2] == [AckResult.OK, AckResult.BAD_ARGUMENT]
+    acks3 = [(a.opcode, a.result) for a in pipeline.tracker.state(3).acks]
+    assert acks3 == [(99, AckResult.UNKNOWN_OPCODE)]
+    assert all(isinstance(a, Ack) for a in acks2)

@@ -1,0 +1,189 @@
+"""The Python codec against SPEC.md: round trips, checksum, streaming and corruption."""
+
+import struct
+import zlib
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from rig.protocol import (
+    Ack,
+    Command,
+    DeviceInfo,
+    ProtocolError,
+    SampleBatch,
+    Status,
+    TimesyncReq,
+    TimesyncResp,
+    UartDecoder,
+    decode,
+    encode,
+    frame,
+)
+from rig.protocol.messages import (
+    MAX_BATCH,
+    MAX_MESSAGE,
+    crc32,
+    pack_message,
+    pack_sample_records,
+    unpack_sample_records,
+)
+
+
+def test_crc_is_crc32_iso_hdlc():
+    assert crc32(b"123456789") == 0xCBF43926
+
+
+def _batch(rng, n=32, node=1):
+    angle = rng.integers(0, 1 << 16, n)
+    raw = rng.integers(-(1 << 19), 1 << 19, n)
+    flags = rng.integers(0, 4, n)
+    return SampleBatch(node, 0, 123456, 0xFFFFFF00, 7749, pack_sample_records(angle, raw, flags)), (
+        angle, raw, flags)
+
+
+def test_sample_records_round_trip(rng):
+    b, (angle, raw, flags) = _batch(rng)
+    a2, r2, f2 = unpack_sample_records(b.records)
+    assert np.array_equal(a2, angle) and np.array_equal(r2, raw) and np.array_equal(f2, flags)
+
+
+def test_sample_value_out_of_20_bits_is_refused():
+    with pytest.raises(ValueError, match="20-bit"):
+        pack_sample_records(np.array([0]), np.array([1 << 19]))
+
+
+MESSAGES = [
+    DeviceInfo(3, disc_axis=1, radius_m=0.0051, mount_angle_rad=0.01, filter_delay_s=1.5e-3),
+    Status(2, t_now=99, uptime_ms=5, samples_dropped=7, tx_errors=1, frames_sent=1000,
+           disc_rate=99.5, temperature_cC=2512, flags=1),
+    TimesyncReq(255, 1_700_000_000_123_456_789),
+    TimesyncResp(1, 1_700_000_000_123_456_789, 4_000_000_000, 4_000_000_050),
+    Command(1, 7, struct.pack("<f", 120.0)),
+    Ack(1, 7, 42, 2),
+]
+
+
+@pytest.mark.parametrize("msg", MESSAGES, ids=lambda m: type(m).__name__)
+def test_round_trip(msg):
+    raw = encode(msg, seq=17)
+    h, back = decode(raw)
+    assert h.seq == 17 and h.node == msg.node
+    if isinstance(msg, DeviceInfo):  # f32 fields lose precision
+        assert back.payload() == msg.payload()
+    else:
+        assert back == msg
+
+
+def test_samples_round_trip(rng):
+    b, _ = _batch(rng, n=MAX_BATCH)
+    raw = encode(b, seq=3)
+    assert len(raw) <= MAX_MESSAGE
+    _, back = decode(raw)
+    fields = ("first_index", "t0", "span", "records")
+    assert [getattr(back, k) for k in fields] == [getattr(b, k) for k in fields]
+
+
+@pytest.mark.parametrize(
+    ("mutate", "verdict"),
+    [
+        (lambda m: m[:5], "short"),
+        (lambda m: m[:-1], "length"),
+        (lambda m: m[:10] + bytes([m[10] ^ 1]) + m[11:], "crc"),
+        (lambda m: _recrc(bytes([2]) + m[1:-4]), "unknown_version"),
+        (lambda m: _recrc(m[:1] + bytes([0x7E]) + m[2:-4]), "unknown_type"),
+    ],
+)
+def test_message_verdicts(mutate, verdict):
+    raw = encode(Status(1), seq=0)
+    with pytest.raises(ProtocolError) as e:
+        decode(mutate(raw))
+    assert e.value.verdict == verdict
+
+
+def _recrc(body: bytes) -> bytes:
+    return body + struct.pack("<I", zlib.crc32(body))
+
+
+def test_samples_payload_not_whole_records_is_malformed():
+    raw = pack_message(0x01, 1, 0, bytes(12 + 7))
+    with pytest.raises(ProtocolError) as e:
+        decode(raw)
+    assert e.value.verdict == "malformed"
+
+
+def _stream(rng, count=50):
+    msgs = [encode(_batch(rng, n=int(rng.integers(1, 64)))[0], seq=i) for i in range(count)]
+    return msgs, b"".join(frame(m) for m in msgs)
+
+
+@given(st.lists(st.integers(1, 300), min_size=1, max_size=40))
+@settings(max_examples=50, deadline=None)
+def test_any_chunking_gives_the_same_messages(cuts):
+    rng = np.random.default_rng(5)
+    msgs, wire = _stream(rng, 20)
+    dec = UartDecoder()
+    got = []
+    pos = 0
+    for c in cuts * 1000:
+        if pos >= len(wire):
+            break
+        got += dec.feed(wire[pos : pos + c])
+        pos += c
+    got += dec.feed(wire[pos:])
+    assert [encode(m, h.seq) for h, m in got] == msgs
+    assert dec.frames_ok == 20 and dec.frames_rejected == 0 and dec.bytes_skipped == 0
+
+
+def test_corruption_loses_only_the_frames_hit(rng):
+    msgs, _ = _stream(rng, 200)
+    wires = [bytearray(frame(m)) for m in msgs]
+    hit = sorted(rng.choice(len(wires), 23, replace=False))
+    for i in hit:
+        w = wires[i]
+        pos = int(rng.integers(0, len(w) - 1))  # never the delimiter
+        w[pos] ^= 1 << int(rng.integers(0, 8))
+        if w[pos] == 0:  # a flip that makes a delimiter splits the frame in two
+            w[pos] = 0x55
+    dec = UartDecoder()
+    got = dec.feed(b"".join(bytes(w) for w in wires))
+    kept = {h.seq for h, _ in got}
+    assert kept == {i & 0xFF for i in range(200) if i not in hit}
+    assert dec.frames_ok == 200 - 23 and dec.frames_rejected == 23
+    assert dec.bytes_skipped == sum(len(wires[i]) for i in hit)
+
+
+def test_oversize_run_is_discarded_then_resynchronised(rng):
+    good = frame(encode(Status(1), 0))
+    dec = UartDecoder()
+    got = dec.feed(b"\x01" * 5000 + b"\x00" + good)
+    assert len(got) == 1 and dec.counts["oversize"] == 1
+    assert dec.bytes_skipped == 5001
+
+
+def test_truncated_tail_is_counted_on_flush(rng):
+    good = frame(encode(Status(1), 0))
+    dec = UartDecoder()
+    dec.feed(good + good[:-5])
+    dec.flush()
+    assert dec.frames_ok == 1 and dec.counts["truncated"] == 1
+
+
+@given(st.binary(max_size=3000))
+@settings(max_examples=300, deadline=None)
+def test_arbitrary_bytes_never_raise(data):
+    dec = UartDecoder()
+    dec.feed(data)
+    dec.flush()
+    assert dec.bytes_skipped <= len(data)
+
+
+@given(st.binary(max_size=500), st.binary(max_size=500), st.sampled_from(MESSAGES))
+@settings(max_examples=200, deadline=None)
+def test_frame_embedded_in_garbage_is_recovered(before, after, msg):
+    wire = frame(encode(msg, 9))
+    dec = UartDecoder()
+    got = dec.feed(before + b"\x00" + wire + after)
+    assert any(encode(m, h.seq) == encode(msg, 9) for h, m in got)
