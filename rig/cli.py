@@ -17,19 +17,30 @@ class UsageError(Exception):
     """Bad input from the user: printed as one clear line, exit status 2."""
 
 
-def _motion(args):
+def _motion_and_rig(args):
+    """The motion and the rig: --config wins, else the scenario's own rig, else the default."""
+    from .config import ConfigError, load_rig
+    from .emulator.config import default_rig
     from .emulator.motion import Trajectory, TrajectoryError
-    from .emulator.scenarios import scenario
+    from .emulator.scenarios import lookup
 
+    implied = None
     if getattr(args, "trajectory", None):
         try:
-            return Trajectory.from_csv(args.trajectory)
+            motion = Trajectory.from_csv(args.trajectory)
         except TrajectoryError as e:
             raise UsageError(str(e)) from e
-    try:
-        return scenario(args.scenario)
-    except ValueError as e:
-        raise UsageError(str(e)) from e
+    else:
+        try:
+            motion, implied = lookup(args.scenario)
+        except ValueError as e:
+            raise UsageError(str(e)) from e
+    if getattr(args, "config", None):
+        try:
+            return motion, load_rig(args.config)
+        except ConfigError as e:
+            raise UsageError(str(e)) from e
+    return motion, implied or default_rig()
 
 
 def _rerun_sink(args, default_rrd: str | None = None):
@@ -69,15 +80,13 @@ def _print_link_summary(summary: dict, out=sys.stdout) -> None:
 
 
 def cmd_simulate(args) -> int:
-    from .emulator.config import default_rig
     from .emulator.simulate import simulate
 
     if args.duration <= 0:
         raise UsageError("--duration must be > 0")
-    motion = _motion(args)
+    motion, cfg = _motion_and_rig(args)
     if args.duration > (motion.duration or float("inf")) + 1e-9:
-        print(f"note: the trajectory ends at {motion.duration} s; its last row is held", file=sys.stderr)
-    cfg = default_rig()
+        print(f"note: the motion ends at {motion.duration} s; its last state is held", file=sys.stderr)
     res = simulate(motion, cfg, args.duration, args.seed, capture=args.out, raw_uart=args.raw_uart,
                    meta={"scenario": args.scenario,
                          "trajectory": str(args.trajectory) if args.trajectory else None})  # fmt: skip
@@ -163,12 +172,12 @@ def cmd_run(args) -> int:
     emulator = None
     clock_t0 = time.monotonic()
     if args.emulate:
-        from .emulator.config import default_rig
         from .emulator.pty_link import PtyEmulator
         from .emulator.rig import EmulatedRig
 
         args.scenario, args.trajectory = args.emulate, None
-        rig = EmulatedRig(default_rig(), _motion(args), seed=args.seed, record_truth=True)
+        motion, cfg = _motion_and_rig(args)
+        rig = EmulatedRig(cfg, motion, seed=args.seed, record_truth=True)
         emulator = PtyEmulator(rig, t0=clock_t0).start()
         port = emulator.path
         print(f"emulated rig ({args.emulate}) on {port}", file=sys.stderr)
@@ -231,13 +240,13 @@ def _print_truth_summary(pipeline, rig, args) -> None:
 
 
 def cmd_emulate(args) -> int:
-    from .emulator.config import default_rig
     from .emulator.pty_link import PtyEmulator
     from .emulator.rig import EmulatedRig
 
     if args.link != "pty":
         raise UsageError(f"--link {args.link}: only pty for now (slcan and socketcand follow the CAN mapping)")
-    rig = EmulatedRig(default_rig(), _motion(args), seed=args.seed)
+    motion, cfg = _motion_and_rig(args)
+    rig = EmulatedRig(cfg, motion, seed=args.seed)
     with PtyEmulator(rig) as emu:
         print(f"emulated rig ({args.scenario}) on {emu.path}", flush=True)
         print(f"connect with: rig run --serial {emu.path}", flush=True)
@@ -257,8 +266,15 @@ def cmd_emulate(args) -> int:
 
 def _add_motion(p: argparse.ArgumentParser) -> None:
     g = p.add_mutually_exclusive_group(required=True)
-    g.add_argument("--scenario", help="built-in motion: static[:ROLL,PITCH[,YAW]], tilted, sway")
+    g.add_argument("--scenario", help="built-in motion: " + ", ".join(sorted(_scenario_names())))
     g.add_argument("--trajectory", type=Path, help="trajectory CSV: t,fx,fy,fz,wx,wy,wz")
+    p.add_argument("--config", type=Path, help="rig configuration TOML (examples/*.toml)")
+
+
+def _scenario_names():
+    from .emulator.scenarios import SCENARIOS
+
+    return SCENARIOS
 
 
 def _add_rerun(p: argparse.ArgumentParser) -> None:
@@ -307,6 +323,7 @@ def build_parser() -> argparse.ArgumentParser:
     u.add_argument("--record", help="capture every received byte to this file")
     u.add_argument("--seed", type=int, default=0, help="emulator seed (with --emulate)")
     u.add_argument("--truth-json", help="with --emulate: write the error against truth as JSON")
+    u.add_argument("--config", type=Path, help="with --emulate: rig configuration TOML")
     _add_rerun(u)
     _add_outputs(u)
     u.set_defaults(func=cmd_run)
@@ -315,6 +332,7 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--link", choices=("pty", "slcan", "socketcand"), default="pty")
     e.add_argument("--scenario", default="static")
     e.add_argument("--trajectory", type=Path)
+    e.add_argument("--config", type=Path, help="rig configuration TOML (examples/*.toml)")
     e.add_argument("--seed", type=int, default=0)
     e.add_argument("--duration", type=float, help="stop after this many seconds (default: Ctrl-C)")
     e.set_defaults(func=cmd_emulate)

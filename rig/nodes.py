@@ -166,9 +166,7 @@ class NodeTracker:
             t=st.clock.to_host(t_dev),
             t_dev=t_dev,
             index=d.index,
-            # A count stands for its whole bin: take the bin's centre (SPEC 1).
-            angle=(d.angle.astype(np.float64) + 0.5 * (1 << (16 - info.encoder_bits)))
-            * (TWO_PI / ANGLE_COUNTS),
+            angle=d.angle.astype(np.float64) * (TWO_PI / ANGLE_COUNTS),
             accel=d.raw.astype(np.float64) * info.scale,
             bad=bad,
             segment=st.segment,

@@ -67,6 +67,7 @@ def test_acks_come_back_over_the_pty():
         while time.monotonic() < end and len(pipeline.tracker.state(3).acks) < 1:
             session.poll()
         link.close()
+    assert emu.error is None
     acks2 = pipeline.tracker.state(2).acks
     assert [a.result for a in acks2] == [AckResult.OK, AckResult.BAD_ARGUMENT]
     acks3 = [(a.opcode, a.result) for a in pipeline.tracker.state(3).acks]

@@ -1,12 +1,14 @@
-"""Configuration of an emulated rig: discs, their sensors, clocks and link.
+"""Configuration of an emulated rig: discs, their sensors, encoders, motors, clocks.
 
-Defaults describe an ADXL355/AS5047P-class prototype. Everything the host
-needs travels to it in DEVICE_INFO (see `DiscConfig.device_info`), never by
-sharing these objects.
+These are the emulator's *true* parameters. What the host needs reaches it in
+DEVICE_INFO (`DiscConfig.device_info`), never by sharing these objects. The
+TOML form of this (`rig/config.py`, `examples/*.toml`) is documented key by
+key in `examples/README.md`.
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 from ..protocol.messages import DeviceInfo, SensorPart
@@ -14,27 +16,79 @@ from .motion import G
 
 # Body axis each disc spins about, in disc order 1, 2, 3 (seed-method.md).
 DISC_AXES = (2, 0, 1)  # Z, X, Y
-# ADXL355 output data rates, Hz (datasheet, ODR_LPF register).
+# ADXL355 output data rates, Hz (datasheet, ODR_LPF register), and ranges.
 ADXL355_ODRS = tuple(4000.0 / 2**k for k in range(11))
 ADXL355_RANGES_G = (2.0, 4.0, 8.0)
 ADXL355_LSB_G = {2.0: 3.9e-6, 4.0: 7.8e-6, 8.0: 15.6e-6}
+ADXL357_RANGES_G = (10.0, 20.0, 40.0)
+ADXL357_LSB_G = {10.0: 19.5e-6, 20.0: 39e-6, 40.0: 78e-6}
+PARTS = {
+    "ADXL355": (SensorPart.ADXL355, ADXL355_LSB_G),
+    "ADXL357": (SensorPart.ADXL357, ADXL357_LSB_G),
+}
+
+
+@dataclass
+class DriftConfig:
+    """Slow sensor error on top of the constant bias."""
+
+    kind: str = "linear"  # linear | random_walk | gauss_markov | none
+    slope: float = 0.0  # linear: m/s^2 per s
+    sigma: float = 0.0  # random_walk: m/s^2/sqrt(s); gauss_markov: steady-state std, m/s^2
+    tau: float = 100.0  # gauss_markov: correlation time, s
+
+    def __post_init__(self) -> None:
+        if self.kind not in ("linear", "random_walk", "gauss_markov", "none"):
+            raise ValueError(f"drift kind {self.kind!r}: linear, random_walk, gauss_markov or none")
+        if self.kind == "gauss_markov" and not self.tau > 0:
+            raise ValueError("gauss_markov drift needs tau > 0")
 
 
 @dataclass
 class SensorConfig:
-    bias: float = 0.0  # m/s^2, constant within a run
-    drift_slope: float = 0.0  # m/s^2 per s, linear drift
-    noise_std: float = 0.01  # m/s^2, white noise per sample
+    part: str = "ADXL355"
     range_g: float = 8.0
-    part: int = SensorPart.ADXL355
+    bias: float = 0.0  # m/s^2, constant within a run
+    drift: DriftConfig = field(default_factory=DriftConfig)
+    noise_std: float | None = None  # m/s^2 per sample; None: from noise_density
+    noise_density: float = 22.5e-6 * G  # m/s^2/sqrt(Hz) (ADXL355: 22.5 ug/sqrt(Hz))
+    scale_error: float = 0.0  # relative
+    quantize: bool = True
+    filter_delay_s: float = 0.0  # group delay of the part's digital low-pass filter
+    filter_taps: int = 8  # the filter is a linear-phase FIR of this many taps over 2 x delay
+
+    def __post_init__(self) -> None:
+        if self.part not in PARTS:
+            raise ValueError(f"sensor part {self.part!r}: one of {', '.join(PARTS)}")
+        if self.range_g not in PARTS[self.part][1]:
+            raise ValueError(f"{self.part} range {self.range_g} g: one of {sorted(PARTS[self.part][1])}")
 
     @property
-    def scale(self) -> float:
-        return ADXL355_LSB_G[self.range_g] * G
+    def part_code(self) -> int:
+        return PARTS[self.part][0]
 
-    @property
-    def range(self) -> float:
-        return self.range_g * G
+    def lsb(self, range_g: float | None = None) -> float:
+        return PARTS[self.part][1][range_g or self.range_g] * G
+
+    def noise_per_sample(self, odr_hz: float) -> float:
+        """White noise std per sample: given, or density over the filter's bandwidth (ODR/4)."""
+        if self.noise_std is not None:
+            return self.noise_std
+        return self.noise_density * math.sqrt(odr_hz / 4.0)
+
+
+@dataclass
+class EncoderConfig:
+    bits: int = 14
+    latency_s: float = 0.0  # the reading lags the true angle by this
+    noise_counts: float = 0.0  # std of the reading, native counts
+
+
+@dataclass
+class MotorConfig:
+    ripple: float = 0.0  # relative speed ripple amplitude
+    ripple_per_rev: float = 1.0  # ripple cycles per revolution (cogging: once per turn)
+    tau_s: float = 0.3  # first-order time constant of the speed loop after a step
 
 
 @dataclass
@@ -42,32 +96,51 @@ class DiscConfig:
     node: int
     disc_axis: int  # 0 X, 1 Y, 2 Z
     sensor: SensorConfig = field(default_factory=SensorConfig)
+    encoder: EncoderConfig = field(default_factory=EncoderConfig)
+    motor: MotorConfig = field(default_factory=MotorConfig)
     rate: float = 100.0  # disc rate relative to the body, rad/s
     phase0: float = 0.0  # disc angle at t = 0, rad
     radius_m: float = 0.005
-    mount_angle_rad: float = 0.0
+    centre_m: tuple[float, float, float] = (0.0, 0.0, 0.0)  # disc centre in the body frame
+    mount_angle_rad: float = 0.0  # in-plane angle of the sensitive axis from radial
+    tilt_rad: float = 0.0  # out-of-plane tilt of the sensitive axis
     odr_hz: float = 4000.0
     odr_ppm: float = 0.0  # accelerometer oscillator error
+    sampling: str = "free"  # free: at the ODR; encoder: EXT_SYNC at samples_per_rev angles
+    samples_per_rev: int = 4
     clock_ppm: float = 0.0  # MCU crystal error
     clock_offset_s: float = 0.0  # MCU clock reading at true t = 0
+    clock_jitter_s: float = 0.0  # timestamp capture jitter, std
     timestamp_hz: int = 1_000_000
-    encoder_bits: int = 14
     batch_size: int = 32
     serial: int = 0
 
+    def __post_init__(self) -> None:
+        if self.sampling not in ("free", "encoder"):
+            raise ValueError(f"sampling {self.sampling!r}: free or encoder")
+        if not 1 <= self.batch_size <= 200:
+            raise ValueError(f"batch_size {self.batch_size}: 1..200 (protocol limit)")
+        if self.disc_axis not in (0, 1, 2):
+            raise ValueError(f"disc axis {self.disc_axis}: 0 (X), 1 (Y) or 2 (Z)")
+
     def device_info(self) -> DeviceInfo:
+        """What the node reports: its calibrated (here: true) constants."""
         return DeviceInfo(
             node=self.node,
-            sensor_part=self.sensor.part,
+            sensor_part=self.sensor.part_code,
             disc_axis=self.disc_axis,
-            encoder_bits=self.encoder_bits,
+            encoder_bits=self.encoder.bits,
             batch_size=self.batch_size,
             timestamp_hz=self.timestamp_hz,
-            odr_hz=self.odr_hz,
-            scale=self.sensor.scale,
-            range=self.sensor.range,
+            odr_hz=self.odr_hz if self.sampling == "free" else self.rate * self.samples_per_rev / (2 * math.pi),
+            scale=self.sensor.lsb(),
+            range=self.sensor.range_g * G,
             radius_m=self.radius_m,
             mount_angle_rad=self.mount_angle_rad,
+            tilt_rad=self.tilt_rad,
+            filter_delay_s=self.sensor.filter_delay_s,
+            encoder_latency_s=self.encoder.latency_s,
+            noise_density=self.sensor.noise_density,
             serial=self.serial or 0x5249_4700 + self.node,
         )
 
@@ -75,6 +148,7 @@ class DiscConfig:
 @dataclass
 class RigConfig:
     discs: list[DiscConfig]
+    name: str = "emulated rig"
     baud: int = 3_000_000
     status_period_s: float = 1.0
     info_period_s: float = 5.0
@@ -90,7 +164,7 @@ def default_rig(
     rate: float = 100.0,
     odr_hz: float = 4000.0,
 ) -> RigConfig:
-    """Three discs with the paper's sensor errors on ADXL355-class parts.
+    """Three discs with the paper's sensor errors on ADXL355-class parts, free-running.
 
     Each MCU gets its own clock offset and crystal error, each disc its own
     phase and a slightly different sensor clock, so nothing lines up.
@@ -101,7 +175,7 @@ def default_rig(
             DiscConfig(
                 node=i + 1,
                 disc_axis=axis,
-                sensor=SensorConfig(bias=b, drift_slope=d, noise_std=n),
+                sensor=SensorConfig(bias=b, drift=DriftConfig("linear", slope=d), noise_std=n),
                 rate=rate * (1.0 + 0.013 * i),  # discs are not speed-locked to each other
                 phase0=1.1 * i,
                 odr_hz=odr_hz,
@@ -110,4 +184,20 @@ def default_rig(
                 clock_offset_s=(12.5, 401.25, 3.75)[i],
             )
         )
-    return RigConfig(discs=discs)
+    return RigConfig(discs=discs, name="paper sensors, ADXL355-class, free-running 4 kHz")
+
+
+def paper_rig() -> RigConfig:
+    """The paper's case: Table 1 sensors, 100 rad/s discs, sampled at the four angles.
+
+    The accelerometer is triggered from the encoder (the ADXL355's external
+    sync), four samples a turn, as the paper's method assumes.
+    """
+    cfg = default_rig()
+    for d in cfg.discs:
+        d.rate = 100.0
+        d.sampling = "encoder"
+        d.samples_per_rev = 4
+        d.batch_size = 8
+    cfg.name = "the paper: Table 1 sensors, 100 rad/s, four samples a turn"
+    return cfg

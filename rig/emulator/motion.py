@@ -16,12 +16,19 @@ TRAJECTORY_COLUMNS = ("t", "fx", "fy", "fz", "wx", "wy", "wz")
 
 
 class Motion:
-    """Vectorised: `state(t)` -> (f, w), each of shape (len(t), 3)."""
+    """Vectorised: `state(t)` -> (f, w), each of shape (len(t), 3): specific force at
+    the IMU centre and angular rate, body frame; `alpha(t)`: angular acceleration."""
 
     duration: float | None = None  # seconds, or None when the motion is unbounded
 
     def state(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         raise NotImplementedError
+
+    def alpha(self, t: np.ndarray, h: float = 1e-4) -> np.ndarray:
+        """Angular acceleration by central difference of the rate (exact for smooth motions)."""
+        _, w1 = self.state(t + h)
+        _, w0 = self.state(t - h)
+        return (w1 - w0) / (2.0 * h)
 
 
 def gravity_in_body(roll_deg: float, pitch_deg: float, yaw_deg: float = 0.0) -> np.ndarray:
@@ -40,6 +47,44 @@ class Static(Motion):
     def state(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         f = np.broadcast_to(gravity_in_body(self.roll_deg, self.pitch_deg, self.yaw_deg), (len(t), 3))
         return f.copy(), np.zeros((len(t), 3))
+
+
+def euler_to_body(roll: np.ndarray, pitch: np.ndarray, yaw: np.ndarray) -> np.ndarray:
+    """R_body->world for Z-Y-X Euler angles (yaw, pitch, roll about body Z, Y, X), (n, 3, 3)."""
+    cr, sr, cp, sp, cy, sy = np.cos(roll), np.sin(roll), np.cos(pitch), np.sin(pitch), np.cos(yaw), np.sin(yaw)
+    r = np.empty((len(roll), 3, 3))
+    r[:, 0, 0], r[:, 0, 1], r[:, 0, 2] = cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr
+    r[:, 1, 0], r[:, 1, 1], r[:, 1, 2] = sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr
+    r[:, 2, 0], r[:, 2, 1], r[:, 2, 2] = -sp, cp * sr, cp * cr
+    return r
+
+
+class EulerMotion(Motion):
+    """A body given by its attitude (Z-Y-X Euler angles) and its IMU centre's
+    acceleration in the world frame (Z up): f = R^T (a + g z), w from the Euler rates."""
+
+    def angles(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        z = np.zeros(len(t))
+        return z, z, z
+
+    def accel_world(self, t: np.ndarray) -> np.ndarray:
+        return np.zeros((len(t), 3))
+
+    def state(self, t: np.ndarray, h: float = 1e-5) -> tuple[np.ndarray, np.ndarray]:
+        t = np.asarray(t, dtype=np.float64)
+        r, p, y = self.angles(t)
+        r1, p1, y1 = self.angles(t + h)
+        r0, p0, y0 = self.angles(t - h)
+        rd, pd, yd = (r1 - r0) / (2 * h), (p1 - p0) / (2 * h), (y1 - y0) / (2 * h)
+        w = np.column_stack([
+            rd - yd * np.sin(p),
+            pd * np.cos(r) + yd * np.sin(r) * np.cos(p),
+            -pd * np.sin(r) + yd * np.cos(r) * np.cos(p),
+        ])  # fmt: skip
+        rot = euler_to_body(r, p, y)
+        a = self.accel_world(t) + np.array([0.0, 0.0, G])
+        f = np.einsum("nji,nj->ni", rot, a)  # R^T a
+        return f, w
 
 
 class TrajectoryError(ValueError):

@@ -29,14 +29,14 @@ from ..protocol.messages import (
     encode,
     pack_sample_records,
 )
-from .config import ADXL355_ODRS, ADXL355_RANGES_G, DiscConfig, RigConfig
+from .config import ADXL355_ODRS, PARTS, DiscConfig, RigConfig
+from .kinematics import sensor_reading
 from .motion import G, Motion
+from .parts import Encoder, IndexedNormal, Motor, SensorErrors
 
 TWO_PI = 2.0 * math.pi
 EMIT_DELAY_S = 20e-6  # from the last sample of a batch to its first byte on the link
 RAW_MAX = (1 << (ACCEL_BITS - 1)) - 1
-# In-plane axes (e1, e2) of the disc spinning about each body axis: cyclic order.
-IN_PLANE = {2: (0, 1), 0: (1, 2), 1: (2, 0)}
 
 
 @dataclass
@@ -51,12 +51,16 @@ class Truth:
 
 
 class DiscNode:
-    def __init__(self, cfg: DiscConfig, rig: RigConfig, motion: Motion, rng: np.random.Generator,
+    def __init__(self, cfg: DiscConfig, rig: RigConfig, motion: Motion, seed: np.random.SeedSequence,
                  record_truth: bool = False):
         self.cfg = cfg
         self.rig = rig
         self.motion = motion
-        self.rng = rng
+        s_noise, s_fixed, s_drift, s_enc, s_jit, s_init = seed.spawn(6)
+        self.rng = np.random.default_rng(s_init)  # one-off draws at power-up only
+        self._fixed_noise = IndexedNormal(s_fixed)
+        self._jitter = IndexedNormal(s_jit)
+        self.k_abs = 0  # samples generated since power-up: addresses every random draw
         self.record_truth = record_truth
         self.truth: list[Truth] = []
         self.streaming = rig.autostart
@@ -64,14 +68,16 @@ class DiscNode:
         self.index = 0  # samples attempted while streaming
         self.frames_sent = 0
         self.samples_dropped = 0
-        # Accelerometer sample clock: sample k of the current ODR segment at t_origin + k / odr.
+        self.motor = Motor(cfg.motor, cfg.rate, cfg.phase0)
+        self.encoder = Encoder(cfg.encoder, IndexedNormal(s_enc))
+        self.errors = SensorErrors(cfg.sensor, IndexedNormal(s_noise), IndexedNormal(s_drift))
+        # Free-running: sample k of the current ODR segment at t_origin + k / odr.
+        # Encoder-synchronous: sample k when the encoder reaches turn fraction (k0 + k) / N.
         self.odr = cfg.odr_hz
         self.t_origin = self.rng.uniform(0.0, 1.0 / cfg.odr_hz)  # free-running: arbitrary phase
         self.k_next = 0
-        # Disc angle: phase + rate * (t - t_seg) within the current speed segment.
-        self.rate = cfg.rate
-        self.t_seg = 0.0
-        self.phase_seg = cfg.phase0
+        n = cfg.samples_per_rev
+        self.sync_k0 = math.ceil(cfg.phase0 * n / TWO_PI + 1e-9)
         self.range_g = cfg.sensor.range_g
         self.next_status = 0.0
         self.next_info = 0.0
@@ -79,56 +85,85 @@ class DiscNode:
 
     # ------------------------------------------------------------ clocks and angle
 
-    def ticks(self, t: np.ndarray | float) -> np.ndarray:
+    def ticks(self, t: np.ndarray | float, k0: int | None = None) -> np.ndarray:
+        """MCU timer reading at true time t; with k0, the captures of samples k0.. (jittered)."""
         c = self.cfg
-        return np.floor((np.asarray(t) * (1.0 + c.clock_ppm * 1e-6) + c.clock_offset_s) * c.timestamp_hz)
+        x = (np.asarray(t) * (1.0 + c.clock_ppm * 1e-6) + c.clock_offset_s) * c.timestamp_hz
+        if c.clock_jitter_s > 0 and k0 is not None:
+            x = x + c.clock_jitter_s * c.timestamp_hz * self._jitter.take(k0, len(x))
+        return np.floor(x)
 
     def wire_ticks(self, t: float) -> int:
         return int(self.ticks(t)) & 0xFFFFFFFF
 
-    def disc_angle(self, t: np.ndarray) -> np.ndarray:
-        return self.phase_seg + self.rate * (t - self.t_seg)
+    def _sync_targets(self, k: np.ndarray) -> np.ndarray:
+        return (self.sync_k0 + np.asarray(k, dtype=np.float64)) * (TWO_PI / self.cfg.samples_per_rev)
 
     def _sample_time(self, k: np.ndarray | int) -> np.ndarray:
-        return self.t_origin + np.asarray(k) / (self.odr * (1.0 + self.cfg.odr_ppm * 1e-6))
+        c = self.cfg
+        k = np.atleast_1d(np.asarray(k, dtype=np.float64))
+        if c.sampling == "free":
+            return self.t_origin + k / (self.odr * (1.0 + c.odr_ppm * 1e-6))
+        # The accelerometer is triggered when the encoder's reading (which lags the
+        # true angle by its latency) reaches each target.
+        rate = max(self.motor.rate_now, 1e-3)
+        target = self._sync_targets(k)
+        th_now, _, _ = self.motor.state(np.array([0.0]))
+        guess = (target - th_now[0]) / rate
+        return self.motor.time_at(target, guess) + c.encoder.latency_s
 
     @property
     def scale(self) -> float:
-        from .config import ADXL355_LSB_G
-
-        return ADXL355_LSB_G[self.range_g] * G
+        return self.cfg.sensor.lsb(self.range_g)
 
     def info(self):
         info = self.cfg.device_info()
-        info.odr_hz = self.odr
+        if self.cfg.sampling == "free":
+            info.odr_hz = self.odr
         info.scale = self.scale
         info.range = self.range_g * G
         return info
 
     # ------------------------------------------------------------ physics
 
-    def _measure(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """Sensor reading (m/s^2), encoder counts (u16 on the wire) and flags at times t."""
-        c, s = self.cfg, self.cfg.sensor
+    def _physics(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(specific force along the sensitive axis, body f, body w) at times t."""
+        c = self.cfg
         f, w = self.motion.state(t)
-        theta = self.disc_angle(t)
-        phi = theta + c.mount_angle_rad
-        e1, e2 = IN_PLANE[c.disc_axis]
-        w_inertial = self.rate + w[:, c.disc_axis]
-        error = s.bias + s.drift_slope * t
-        reading = (
-            f[:, e1] * np.cos(phi) + f[:, e2] * np.sin(phi) - c.radius_m * w_inertial**2
-            + error + s.noise_std * self.rng.standard_normal(len(t))
-        )  # fmt: skip
-        enc = np.floor(np.mod(theta, TWO_PI) / TWO_PI * (1 << c.encoder_bits)).astype(np.int64)
-        angle = (enc << (16 - c.encoder_bits)) & 0xFFFF
-        raw = np.rint(reading / self.scale)
-        limit = min(RAW_MAX, math.floor(self.range_g * G / self.scale))
+        alpha = self.motion.alpha(t)
+        theta, wd, wd_dot = self.motor.state(t)
+        a = sensor_reading(f, w, alpha, theta, wd, wd_dot, c.disc_axis, c.radius_m,
+                           np.asarray(c.centre_m), c.mount_angle_rad, c.tilt_rad)  # fmt: skip
+        return a, f, w
+
+    def _measure(self, t: np.ndarray, k: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Raw 20-bit values, wire angles and flags for samples k (segment index) at times t."""
+        k0 = self.k_abs
+        c, s = self.cfg, self.cfg.sensor
+        a, f, w = self._physics(t)
+        if s.filter_delay_s > 0:  # linear-phase FIR over [t - 2 delay, t]: group delay = delay
+            taps = np.linspace(0.0, 2.0 * s.filter_delay_s, s.filter_taps)
+            a = np.mean([self._physics(t - d)[0] for d in taps], axis=0)
+        error = self.errors.error(t, k0)
+        rate_hz = self.odr if c.sampling == "free" else self.motor.rate_now * c.samples_per_rev / TWO_PI
+        reading = a * (1.0 + s.scale_error) + error + self.errors.noise(k0, len(t), rate_hz)
+        if c.sampling == "free":
+            theta_read, _, _ = self.motor.state(t - c.encoder.latency_s)
+            angle = self.encoder.wire_angle(self.encoder.counts(theta_read, k0))
+        else:  # triggered by the count changing: the angle is that count's lower edge
+            counts = np.round(np.mod(self._sync_targets(k), TWO_PI) / TWO_PI
+                              * (1 << c.encoder.bits)).astype(np.int64) % (1 << c.encoder.bits)  # fmt: skip
+            angle = self.encoder.wire_angle(counts, at_bin_edge=True)
+        lsb = self.scale
+        limit = min(RAW_MAX, math.floor(self.range_g * G / lsb))
+        raw = np.rint(reading / lsb) if s.quantize else reading / lsb
         sat = np.abs(raw) >= limit
-        raw = np.clip(raw, -limit, limit).astype(np.int64)
+        raw = np.clip(np.rint(raw), -limit, limit).astype(np.int64)
         flags = np.where(sat, FLAG_SAT, 0)
+        self.k_abs += len(t)
         if self.record_truth:
-            fixed = f[:, self.fixed_axis] + error + s.noise_std * self.rng.standard_normal(len(t))
+            fixed = (f[:, self.fixed_axis] * (1.0 + s.scale_error) + error
+                     + s.noise_per_sample(rate_hz) * self._fixed_noise.take(k0, len(t)))  # fmt: skip
             self.truth.append(Truth(t.copy(), f, w, error, fixed))
         return raw, angle, flags
 
@@ -144,45 +179,53 @@ class DiscNode:
         return Status(
             node=self.cfg.node, t_now=self.wire_ticks(t), uptime_ms=int(t * 1000) & 0xFFFFFFFF,
             samples_dropped=self.samples_dropped, frames_sent=self.frames_sent,
-            disc_rate=self.rate, flags=1 if self.streaming else 0,
+            disc_rate=float(self.motor.state(np.array([t]))[1][0]), flags=1 if self.streaming else 0,
         )  # fmt: skip
 
-    def next_batch_time(self) -> float:
-        """True time at which the next full batch goes out."""
-        return float(self._sample_time(self.k_next + self.cfg.batch_size - 1)) + EMIT_DELAY_S
+    def _samples_by(self, t: float) -> int:
+        """Segment index one past the last sample taken at or before true time t."""
+        c = self.cfg
+        if c.sampling == "free":
+            k = math.floor((t - self.t_origin) * self.odr * (1.0 + c.odr_ppm * 1e-6)) + 1
+        else:
+            th, _, _ = self.motor.state(np.array([t - c.encoder.latency_s]))
+            k = math.floor(th[0] * c.samples_per_rev / TWO_PI + 1e-9) - self.sync_k0 + 1
+        return max(k, self.k_next)
 
     def advance(self, t_until: float) -> list[tuple[float, bytes]]:
-        """Everything the node emits up to true time t_until, as (emit time, message bytes)."""
-        out: list[tuple[float, bytes]] = []
+        """Everything the node emits up to true time t_until, as (emit time, message bytes).
+
+        All batches complete by then are generated in one vectorised pass.
+        """
         n = self.cfg.batch_size
-        while True:
-            t_batch = self.next_batch_time()
-            t_periodic = min(self.next_status, self.next_info)
-            if min(t_batch, t_periodic) > t_until:
-                break
-            if t_periodic <= t_batch:
-                if self.next_info <= self.next_status:
-                    out.append((self.next_info, self._msg(self.info())))
-                    self.next_info += self.rig.info_period_s
-                else:
-                    out.append((self.next_status, self._msg(self.status(self.next_status))))
-                    self.next_status += self.rig.status_period_s
-                continue
-            k = np.arange(self.k_next, self.k_next + n)
-            self.k_next += n
-            if not self.streaming:
-                continue
+        nb = (self._samples_by(t_until - EMIT_DELAY_S) - self.k_next) // n
+        events: list[tuple[float, int, object]] = []  # (emit time, order, message or batch no.)
+        if nb > 0:
+            k = np.arange(self.k_next, self.k_next + nb * n)
             t = self._sample_time(k)
-            raw, angle, flags = self._measure(t)
-            ticks = self.ticks(t)
-            batch = SampleBatch(
-                node=self.cfg.node, seq=0, first_index=self.index & 0xFFFFFFFF,
-                t0=int(ticks[0]) & 0xFFFFFFFF, span=int(ticks[-1] - ticks[0]),
-                records=pack_sample_records(angle, raw, flags),
-            )  # fmt: skip
-            self.index += n
-            out.append((float(t[-1]) + EMIT_DELAY_S, self._msg(batch)))
-        return out
+            self.k_next += nb * n
+            if self.streaming:
+                k0 = self.k_abs
+                raw, angle, flags = self._measure(t, k)
+                ticks = self.ticks(t, k0)
+                recs = np.frombuffer(pack_sample_records(angle, raw, flags), np.uint8).reshape(nb, -1)
+                for j in range(nb):
+                    first, last = j * n, (j + 1) * n - 1
+                    events.append((float(t[last]) + EMIT_DELAY_S, 1, SampleBatch(
+                        node=self.cfg.node, seq=0, first_index=(self.index + first) & 0xFFFFFFFF,
+                        t0=int(ticks[first]) & 0xFFFFFFFF, span=int(ticks[last] - ticks[first]),
+                        records=recs[j].tobytes())))  # fmt: skip
+                self.index += nb * n
+        while min(self.next_status, self.next_info) <= t_until:
+            if self.next_info <= self.next_status:
+                events.append((self.next_info, 0, self.info()))
+                self.next_info += self.rig.info_period_s
+            else:
+                t_s = self.next_status  # built when sent, so its counters are the sent ones
+                events.append((t_s, 0, lambda t_s=t_s: self.status(t_s)))
+                self.next_status += self.rig.status_period_s
+        events.sort(key=lambda e: (e[0], e[1]))
+        return [(te, self._msg(m() if callable(m) else m)) for te, _, m in events]
 
     # ------------------------------------------------------------ commands
 
@@ -227,22 +270,22 @@ class DiscNode:
         if not math.isfinite(value):
             return AckResult.BAD_ARGUMENT
         if op == Opcode.SET_ODR:
+            if self.cfg.sampling != "free":
+                return AckResult.NOT_ALLOWED  # encoder-synchronous: the rate follows the disc
             best = min(ADXL355_ODRS, key=lambda r: abs(r - value))
             if abs(best - value) > 0.01 * best:
                 return AckResult.BAD_ARGUMENT
             # The new rate starts at the next sample; samples already taken keep their times.
-            self.t_origin = float(self._sample_time(self.k_next))
+            self.t_origin = float(self._sample_time(self.k_next)[0])
             self.k_next = 0
             self.odr = best
         elif op == Opcode.SET_RANGE:
-            fits = [g for g in ADXL355_RANGES_G if g * G >= value * 0.999]
+            fits = [g for g in sorted(PARTS[self.cfg.sensor.part][1]) if g * G >= value * 0.999]
             if not fits or value <= 0:
                 return AckResult.BAD_ARGUMENT
             self.range_g = fits[0]
         else:
             if not 0.0 <= value <= 3000.0:  # AS5047P is rated to 28 krpm
                 return AckResult.BAD_ARGUMENT
-            self.phase_seg = float(self.disc_angle(np.asarray(t)))
-            self.t_seg = t
-            self.rate = value
+            self.motor.set_speed(t, value)
         return AckResult.OK

@@ -28,7 +28,7 @@ class EmulatedRig:
         self.motion = motion
         seqs = np.random.SeedSequence(seed).spawn(len(cfg.discs))
         self.nodes = [
-            DiscNode(d, cfg, motion, np.random.default_rng(s), record_truth)
+            DiscNode(d, cfg, motion, s, record_truth)
             for d, s in zip(cfg.discs, seqs, strict=True)
         ]
         self.t = 0.0

@@ -1,59 +1,216 @@
-"""Built-in motion scenarios, by name (`rig simulate --scenario NAME`)."""
+"""Built-in motion scenarios, by name (`rig simulate --scenario NAME[:ARGS]`)."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
+from dataclasses import dataclass
+
 import numpy as np
 
-from .motion import G, Motion, Static
+from .config import RigConfig, paper_rig
+from .motion import EulerMotion, Motion, Static
+
+AXES = {"x": 0, "y": 1, "z": 2}
 
 
-class Sway(Motion):
-    """A slow roll/pitch sway at rest position: gravity turning in the body frame.
+def _bump(t: np.ndarray, t0: float, dur: float) -> np.ndarray:
+    """A smooth pulse, 0 outside [t0, t0+dur], peak 1: sin^2."""
+    x = (t - t0) / dur
+    return np.where((x > 0) & (x < 1), np.sin(np.pi * x) ** 2, 0.0)
 
-    Attitude roll(t) = A sin(2 pi f1 t), pitch(t) = B sin(2 pi f2 t); the body
-    rate is the Euler-angle rate (small angles make this exact enough for a
-    skeleton; full kinematics come with the emulator's physics).
-    """
 
-    def __init__(self, roll_amp_deg: float = 20.0, pitch_amp_deg: float = 15.0,
-                 f_roll: float = 0.11, f_pitch: float = 0.07, t_still: float = 2.0):
-        self.a = np.radians(roll_amp_deg)
-        self.b = np.radians(pitch_amp_deg)
+def _push(t: np.ndarray, t0: float, dur: float, amp: float) -> np.ndarray:
+    """Accelerate then decelerate: velocity returns to zero after 2 * dur."""
+    return amp * (_bump(t, t0, dur) - _bump(t, t0 + dur, dur))
+
+
+def _ramp_angle(t: np.ndarray, t0: float, dur: float, angle: float) -> np.ndarray:
+    """Angle going smoothly from 0 to `angle` over [t0, t0+dur] (integral of a sin^2 pulse)."""
+    x = np.clip((t - t0) / dur, 0.0, 1.0)
+    return angle * (x - np.sin(2 * np.pi * x) / (2 * np.pi))
+
+
+class Sway(EulerMotion):
+    """2 s at rest (for the rate's rest calibration), then a slow roll/pitch sway."""
+
+    def __init__(self, roll_deg: float = 20.0, pitch_deg: float = 15.0, f_roll: float = 0.11,
+                 f_pitch: float = 0.07, t_still: float = 2.0):
+        self.a, self.b = np.radians(roll_deg), np.radians(pitch_deg)
         self.f1, self.f2, self.t_still = f_roll, f_pitch, t_still
 
-    def state(self, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        tm = np.maximum(t - self.t_still, 0.0)  # at rest first: the gyro-free rest calibration
-        w1, w2 = 2 * np.pi * self.f1, 2 * np.pi * self.f2
-        r, p = self.a * np.sin(w1 * tm), self.b * np.sin(w2 * tm)
-        rd = np.where(t > self.t_still, self.a * w1 * np.cos(w1 * tm), 0.0)
-        pd = np.where(t > self.t_still, self.b * w2 * np.cos(w2 * tm), 0.0)
-        f = G * np.column_stack([-np.sin(p), np.sin(r) * np.cos(p), np.cos(r) * np.cos(p)])
-        # Body rate for Z-Y-X Euler angles with zero yaw: wx = rd - yd sin p, wy = pd cos r, wz = -pd sin r
-        w = np.column_stack([rd, pd * np.cos(r), -pd * np.sin(r)])
+    def angles(self, t):
+        tm = np.maximum(t - self.t_still, 0.0)
+        z = np.zeros(len(t))
+        return self.a * np.sin(2 * np.pi * self.f1 * tm), self.b * np.sin(2 * np.pi * self.f2 * tm), z
+
+
+class RateTable(Motion):
+    """Level body on a rate table about one body axis, IMU centre on the axis.
+
+    At rest for `t_still`, then each rate in turn for `hold` s, with smooth
+    1 s transitions. About Z gravity stays put; about X or Y it turns in the body.
+    """
+
+    def __init__(self, axis: int, rates: list[float], hold: float = 4.0, t_still: float = 2.0):
+        self.axis, self.rates, self.hold, self.t_still = axis, [0.0, *rates], hold, t_still
+        self.duration = t_still + hold * len(rates)
+
+    def _rate(self, t):
+        w = np.zeros(len(t))
+        for i in range(1, len(self.rates)):
+            t0 = self.t_still + (i - 1) * self.hold
+            x = np.clip(t - t0, 0.0, 1.0)
+            w += (self.rates[i] - self.rates[i - 1]) * (x - np.sin(2 * np.pi * x) / (2 * np.pi))
+        return w
+
+    def _angle(self, t):  # integral of the rate, by the trapezoidal rule on a fine grid
+        grid = np.arange(0.0, max(float(np.max(t)), 0.0) + 0.002, 0.001)
+        w = self._rate(grid)
+        ang = np.concatenate(([0.0], np.cumsum((w[1:] + w[:-1]) * 0.0005)))
+        return np.interp(t, grid, ang)
+
+    def state(self, t):
+        t = np.asarray(t, dtype=np.float64)
+        w = np.zeros((len(t), 3))
+        w[:, self.axis] = self._rate(t)
+        ang = self._angle(t)
+        zero = np.zeros(len(t))
+        roll, pitch = (ang, zero) if self.axis == 0 else (zero, ang) if self.axis == 1 else (zero, zero)
+        r, p = roll, pitch
+        f = 9.80665 * np.column_stack([-np.sin(p), np.sin(r) * np.cos(p), np.cos(r) * np.cos(p)])
         return f, w
 
 
-def _static(arg: str) -> Motion:
-    if not arg:
-        return Static()
+class Vibration(EulerMotion):
+    """Level, at rest, shaken along one body axis: sinusoidal or band-limited."""
+
+    def __init__(self, axis: int, amp: float, freqs: np.ndarray, phases: np.ndarray):
+        self.axis, self.amp, self.freqs, self.phases = axis, amp, freqs, phases
+
+    def accel_world(self, t):
+        a = np.zeros((len(t), 3))
+        arg = 2 * np.pi * np.outer(t, self.freqs) + self.phases
+        a[:, self.axis] = self.amp * np.sum(np.sin(arg), axis=1)
+        return a
+
+
+class Flight(EulerMotion):
+    """A quadcopter-like flight of 60 s, repeating: rest, take-off, pushes in every
+    direction, rotations about all three axes, gusts, landing. Accelerations of a
+    few m/s^2, attitudes of tens of degrees, rates up to about 1 rad/s."""
+
+    PERIOD = 60.0
+
+    def __init__(self, seed: int = 11):
+        rng = np.random.default_rng(seed)
+        self.gust_f = rng.uniform(0.3, 3.0, (3, 12))
+        self.gust_p = rng.uniform(0, 2 * np.pi, (3, 12))
+
+    def accel_world(self, t):
+        tt = np.mod(t, self.PERIOD)
+        a = np.zeros((len(t), 3))
+        a[:, 2] = _push(tt, 3.0, 1.5, 2.0) + _push(tt, 52.0, 1.5, -1.5)  # take-off, landing
+        a[:, 0] = _push(tt, 7.0, 2.0, 1.5) + _push(tt, 32.0, 1.0, -2.0)
+        a[:, 1] = _push(tt, 12.0, 2.0, -1.2) + _push(tt, 35.0, 1.0, 2.0)
+        a[:, 2] += _push(tt, 18.0, 1.0, 1.0)
+        gust = (tt > 40.0) & (tt < 48.0)
+        for i in range(3):
+            a[:, i] += np.where(gust, 0.08 * np.sum(np.sin(2 * np.pi * np.outer(tt, self.gust_f[i])
+                                                          + self.gust_p[i]), axis=1), 0.0)  # fmt: skip
+        return a
+
+    def angles(self, t):
+        tt = np.mod(t, self.PERIOD)
+        d = np.radians
+        roll = d(15) * (_bump(tt, 12.0, 2.0) - _bump(tt, 14.0, 2.0)) + d(20) * np.sin(
+            2 * np.pi * 0.25 * tt) * _window(tt, 30.0, 38.0)  # fmt: skip
+        pitch = d(-12) * (_bump(tt, 7.0, 2.0) - _bump(tt, 9.0, 2.0)) + d(15) * np.sin(
+            2 * np.pi * 0.2 * tt) * _window(tt, 30.0, 38.0)  # fmt: skip
+        yaw = _ramp_angle(tt, 22.0, 3.0, np.pi / 2) - _ramp_angle(tt, 26.0, 3.0, np.pi / 2)
+        yaw += d(25) * np.sin(2 * np.pi * 0.3 * tt) * _window(tt, 30.0, 38.0)
+        gust = _window(tt, 40.0, 48.0)
+        roll += d(2) * np.sin(2 * np.pi * 1.3 * tt) * gust
+        pitch += d(2) * np.sin(2 * np.pi * 0.9 * tt + 1.0) * gust
+        return roll, pitch, yaw
+
+
+def _window(t, t0, t1, edge=1.0):
+    """1 inside [t0, t1], smooth edges of `edge` s, 0 outside."""
+    up = np.clip((t - t0) / edge, 0, 1)
+    down = np.clip((t1 - t) / edge, 0, 1)
+    return np.sin(np.pi / 2 * np.minimum(up, down)) ** 2
+
+
+def _floats(arg: str, usage: str, n_min: int, n_max: int) -> list[float]:
     try:
-        vals = [float(x) for x in arg.split(",")]
+        vals = [float(x) for x in arg.split(",")] if arg else []
     except ValueError as e:
-        raise ValueError(f"static:ROLL,PITCH[,YAW] takes degrees, got {arg!r}") from e
-    if not 2 <= len(vals) <= 3:
-        raise ValueError(f"static:ROLL,PITCH[,YAW] takes 2 or 3 angles, got {arg!r}")
-    return Static(*vals)
+        raise ValueError(f"{usage}: {arg!r} is not a list of numbers") from e
+    if not n_min <= len(vals) <= n_max:
+        raise ValueError(f"{usage}: takes {n_min}..{n_max} numbers, got {arg!r}")
+    return vals
+
+
+def _axis_args(arg: str, usage: str) -> tuple[int, list[float]]:
+    name, _, rest = arg.partition(",")
+    if name.lower() not in AXES:
+        raise ValueError(f"{usage}: the first argument is an axis x, y or z, got {name!r}")
+    return AXES[name.lower()], _floats(rest, usage, 1, 16)
+
+
+def _static(arg: str) -> Motion:
+    return Static(*_floats(arg, "static:ROLL,PITCH[,YAW]", 2, 3)) if arg else Static()
+
+
+def _ratetable(arg: str) -> Motion:
+    axis, rates = _axis_args(arg or "z,1.0", "ratetable:AXIS,RATE[,RATE...]")
+    return RateTable(axis, rates)
+
+
+def _vibration(arg: str) -> Motion:
+    axis, v = _axis_args(arg or "z,0.5,8", "vibration:AXIS,AMP,FREQ")
+    if len(v) != 2:
+        raise ValueError("vibration:AXIS,AMP,FREQ takes an amplitude (m/s^2) and a frequency (Hz)")
+    return Vibration(axis, v[0], np.array([v[1]]), np.zeros(1))
+
+
+def _vibration_band(arg: str) -> Motion:
+    axis, v = _axis_args(arg or "z,0.3,5,40", "vibration-band:AXIS,RMS,F_LO,F_HI")
+    if len(v) != 3 or not 0 < v[1] < v[2]:
+        raise ValueError("vibration-band:AXIS,RMS,F_LO,F_HI takes an RMS (m/s^2) and 0 < F_LO < F_HI (Hz)")
+    rng = np.random.default_rng(3)
+    n = 64
+    freqs = np.sort(rng.uniform(v[1], v[2], n))
+    return Vibration(axis, v[0] * np.sqrt(2.0 / n), freqs, rng.uniform(0, 2 * np.pi, n))
+
+
+@dataclass
+class Scenario:
+    make: Callable[[str], Motion]
+    help: str
+    rig: Callable[[], RigConfig] | None = None  # the rig this scenario implies, if any
 
 
 SCENARIOS = {
-    "static": (_static, "at rest, level; static:ROLL,PITCH[,YAW] (degrees) at any orientation"),
-    "tilted": (lambda _: Static(30.0, -20.0, 0.0), "at rest, rolled 30 deg and pitched -20 deg"),
-    "sway": (lambda _: Sway(), "2 s at rest, then a slow roll/pitch sway (demo)"),
+    "static": Scenario(_static, "at rest, level; static:ROLL,PITCH[,YAW] (degrees) at any orientation"),
+    "tilted": Scenario(lambda _: Static(30.0, -20.0, 0.0), "at rest, rolled 30 deg and pitched -20 deg"),
+    "sway": Scenario(lambda _: Sway(), "2 s at rest, then a slow roll/pitch sway (the demo)"),
+    "ratetable": Scenario(_ratetable, "rate table: ratetable:AXIS,RATE[,RATE...] (rad/s, 4 s each)"),
+    "vibration": Scenario(_vibration, "sinusoidal shaking: vibration:AXIS,AMP,FREQ"),
+    "vibration-band": Scenario(_vibration_band, "band-limited shaking: vibration-band:AXIS,RMS,F_LO,F_HI"),
+    "flight": Scenario(lambda _: Flight(), "a quadcopter-like flight, 60 s, repeating"),
+    "paper": Scenario(lambda _: Flight(), "the flight, with the paper's Table 1 sensors and 100 rad/s "
+                      "discs sampled at the four angles", paper_rig),  # fmt: skip
 }
 
 
-def scenario(name: str) -> Motion:
+def lookup(name: str) -> tuple[Motion, RigConfig | None]:
     base, _, arg = name.partition(":")
     if base not in SCENARIOS:
         raise ValueError(f"unknown scenario {name!r}; known: {', '.join(sorted(SCENARIOS))}")
-    return SCENARIOS[base][0](arg)
+    sc = SCENARIOS[base]
+    return sc.make(arg), (sc.rig() if sc.rig else None)
+
+
+def scenario(name: str) -> Motion:
+    return lookup(name)[0]
