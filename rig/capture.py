@@ -30,9 +30,10 @@ MAX_CHUNK = 0xFFFF
 
 class Kind(IntEnum):
     UART_RX = 1  # bytes read from a serial port
-    UART_TX = 2  # bytes the host sent
-    CAN_RX = 3  # one CAN frame: u32 id+flags, data
+    UART_TX = 2  # bytes the host sent (UART wire bytes)
+    CAN_RX = 3  # one CAN frame: u32 id, u8 flags, data (rig/transport/can_link.py)
     EVENT = 4  # JSON: connect, disconnect, gap, note
+    CAN_TX = 5  # one message the host sent over CAN (message bytes)
 
 
 class CaptureError(ValueError):

@@ -112,8 +112,8 @@ def _progress(done: int, total: int, start: float) -> None:
 
 
 def cmd_replay(args) -> int:
-    from .capture import CaptureError, CaptureReader, Kind
-    from .pipeline import Pipeline
+    from .capture import CaptureError, CaptureReader
+    from .pipeline import Pipeline, replay_records
 
     if not args.capture and not args.raw_uart:
         raise UsageError("replay needs a CAPTURE or --raw-uart FILE")
@@ -140,11 +140,7 @@ def cmd_replay(args) -> int:
                 raise UsageError(f"{args.capture}: no such file") from e
             except CaptureError as e:
                 raise UsageError(str(e)) from e
-            for i, rec in enumerate(records):
-                if rec.kind == Kind.UART_RX:
-                    pipeline.feed_uart(rec.payload, rec.t_host)
-                if i % 512 == 0 or i == len(records) - 1:
-                    _progress(i + 1, len(records), start)
+            replay_records(pipeline, records, lambda i: _progress(i, len(records), start))
             tail = reader.truncated_tail
     finally:
         pipeline.finish()
@@ -161,39 +157,60 @@ def cmd_replay(args) -> int:
 # ------------------------------------------------------------------ run
 
 
+def _host_link(args):
+    """The link `rig run` reads: serial, python-can, or an emulated rig behind one of them."""
+    from .transport.can_link import CanLink, CanLinkError
+    from .transport.serial_link import SerialLink, SerialLinkError
+
+    try:
+        if args.serial:
+            return SerialLink(args.serial, args.baud), f"serial {args.serial}"
+        interface, channel = args.interface, args.channel
+        if args.can:
+            interface, _, channel = args.can.partition(":")
+            channel = channel or None
+        extra = {}
+        if interface == "slcan":
+            extra["sleep_after_open"] = 0
+        link = CanLink(interface, channel, bitrate=args.bitrate, fd=args.fd,
+                       data_bitrate=args.data_bitrate, **extra)  # fmt: skip
+        return link, f"CAN {link.name}"
+    except (SerialLinkError, CanLinkError) as e:
+        raise UsageError(str(e)) from e
+
+
 def cmd_run(args) -> int:
     from .capture import CaptureWriter
     from .host import Session
     from .pipeline import Pipeline
-    from .transport.serial_link import SerialLink, SerialLinkError
 
-    if args.can:
-        raise UsageError("--can: the CAN link lands with the CAN mapping (protocol/SPEC.md, section 6)")
-    emulator = None
+    emulated = None
     clock_t0 = time.monotonic()
     if args.emulate:
-        from .emulator.pty_link import PtyEmulator
+        from .emulator import links
         from .emulator.rig import EmulatedRig
 
         args.scenario, args.trajectory = args.emulate, None
         motion, cfg = _motion_and_rig(args)
         rig = EmulatedRig(cfg, motion, seed=args.seed, record_truth=True)
-        emulator = PtyEmulator(rig, t0=clock_t0).start()
-        port = emulator.path
-        print(f"emulated rig ({args.emulate}) on {port}", file=sys.stderr)
+        try:
+            emulated = links.start(args.link, rig, fd=args.fd or None, t0=clock_t0)
+        except ValueError as e:
+            raise UsageError(str(e)) from e
+        print(f"emulated rig ({args.emulate}) on {args.link}: {emulated.where}", file=sys.stderr)
+        link, where = emulated.open_host_link(), f"emulated {args.link}"
+    elif args.serial or args.can or args.interface or args.channel:
+        link, where = _host_link(args)
     else:
-        port = args.serial
+        raise UsageError("say where the rig is: --serial PORT, --can INTERFACE:CHANNEL, "
+                         "--interface/--channel, or --emulate SCENARIO")  # fmt: skip
     default_rrd = None if (args.viewer or args.connect) else args.rrd
     sink = _rerun_sink(args, default_rrd)
     pipeline = Pipeline(rerun=sink)
     capture = None
     if args.record:
-        capture = CaptureWriter(args.record, {"rig": __version__, "source": "run", "link": "uart",
-                                              "port": port, "baud": args.baud})  # fmt: skip
-    try:
-        link = SerialLink(port, args.baud)
-    except SerialLinkError as e:
-        raise UsageError(str(e)) from e
+        capture = CaptureWriter(args.record, {"rig": __version__, "source": "run", "link": link.kind,
+                                              "where": where, "baud": args.baud})  # fmt: skip
     session = Session(link, pipeline, capture, t0=clock_t0)
     signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
     interrupted = False
@@ -204,17 +221,17 @@ def cmd_run(args) -> int:
         interrupted = True
     finally:
         link.close()
-        if emulator is not None:
-            emulator.close()
+        if emulated is not None:
+            emulated.close()
         if capture is not None:
             capture.close()
         pipeline.finish()
     summary = _write_outputs(args, pipeline)
     _print_link_summary(summary)
-    if emulator is not None:
-        if emulator.error is not None:
-            raise emulator.error
-        _print_truth_summary(pipeline, emulator.rig, args)
+    if emulated is not None:
+        if emulated.error is not None:
+            raise emulated.error
+        _print_truth_summary(pipeline, emulated.emulator.rig, args)
     if args.rrd and sink is not None:
         print(f"rerun recording: {Path(args.rrd).resolve()}")
         print(f"open it with:    {shlex.quote(sys.executable)} -m rerun {shlex.quote(args.rrd)}")
@@ -240,24 +257,36 @@ def _print_truth_summary(pipeline, rig, args) -> None:
 
 
 def cmd_emulate(args) -> int:
-    from .emulator.pty_link import PtyEmulator
+    from .emulator import links
     from .emulator.rig import EmulatedRig
 
-    if args.link != "pty":
-        raise UsageError(f"--link {args.link}: only pty for now (slcan and socketcand follow the CAN mapping)")
     motion, cfg = _motion_and_rig(args)
     rig = EmulatedRig(cfg, motion, seed=args.seed)
-    with PtyEmulator(rig) as emu:
-        print(f"emulated rig ({args.scenario}) on {emu.path}", flush=True)
-        print(f"connect with: rig run --serial {emu.path}", flush=True)
-        try:
-            end = time.monotonic() + args.duration if args.duration else None
-            while end is None or time.monotonic() < end:
-                time.sleep(0.2)
-                if emu.error is not None:
-                    raise emu.error
-        except KeyboardInterrupt:
-            pass
+    if args.link == "virtual":
+        raise UsageError("--link virtual lives inside one process: use `rig run --emulate ... --link virtual`")
+    try:
+        emulated = links.start(args.link, rig, fd=args.fd or None)
+    except ValueError as e:
+        raise UsageError(str(e)) from e
+    c = emulated.connect
+    hint = {
+        "pty": f"rig run --serial {emulated.where}",
+        "slcan": f"rig run --interface slcan --channel {c.get('channel')} --bitrate 1000000"
+        + (" --fd --data-bitrate 5000000" if c.get("fd") else ""),
+        "socketcand": f"rig run --interface socketcand --channel can0 (host 127.0.0.1, port {c.get('port')})",
+    }[args.link]
+    print(f"emulated rig ({args.scenario or args.trajectory}) on {args.link}: {emulated.where}", flush=True)
+    print(f"connect with: {hint}", flush=True)
+    try:
+        end = time.monotonic() + args.duration if args.duration else None
+        while end is None or time.monotonic() < end:
+            time.sleep(0.2)
+            if emulated.error is not None:
+                raise emulated.error
+    except KeyboardInterrupt:
+        pass
+    finally:
+        emulated.close()
     return 0
 
 
@@ -275,6 +304,15 @@ def _scenario_names():
     from .emulator.scenarios import SCENARIOS
 
     return SCENARIOS
+
+
+def _add_can(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("CAN (python-can; left out, python-can's own config file and environment apply)")
+    g.add_argument("--interface", help="python-can interface: socketcan, slcan, pcan, kvaser, socketcand, ...")
+    g.add_argument("--channel", help="python-can channel: can0, /dev/ttyACM0, PCAN_USBBUS1, ...")
+    g.add_argument("--bitrate", type=int, help="nominal bit rate, bit/s")
+    g.add_argument("--fd", action="store_true", help="CAN FD")
+    g.add_argument("--data-bitrate", type=int, help="CAN FD data-phase bit rate, bit/s")
 
 
 def _add_rerun(p: argparse.ArgumentParser) -> None:
@@ -314,11 +352,14 @@ def build_parser() -> argparse.ArgumentParser:
     r.set_defaults(func=cmd_replay, viewer=False, connect=None, memory_limit="1GiB")
 
     u = sub.add_parser("run", help="connect to a rig (real or emulated) and stream it live")
-    g = u.add_mutually_exclusive_group(required=True)
+    g = u.add_mutually_exclusive_group()
     g.add_argument("--serial", metavar="PORT", help="serial port or pyserial URL")
-    g.add_argument("--can", metavar="INTERFACE:CHANNEL", help="python-can interface and channel")
-    g.add_argument("--emulate", metavar="SCENARIO", help="run the emulated rig on a pty")
+    g.add_argument("--can", metavar="INTERFACE:CHANNEL", help="python-can interface and channel, e.g. socketcan:can0")
+    g.add_argument("--emulate", metavar="SCENARIO", help="run the emulated rig behind --link")
     u.add_argument("--baud", type=int, default=3_000_000)
+    _add_can(u)
+    u.add_argument("--link", choices=("pty", "virtual", "slcan", "socketcand"), default="pty",
+                   help="with --emulate: the link the emulated rig sits behind (default pty)")
     u.add_argument("--duration", type=float, help="stop after this many seconds (default: Ctrl-C)")
     u.add_argument("--record", help="capture every received byte to this file")
     u.add_argument("--seed", type=int, default=0, help="emulator seed (with --emulate)")
@@ -329,7 +370,8 @@ def build_parser() -> argparse.ArgumentParser:
     u.set_defaults(func=cmd_run)
 
     e = sub.add_parser("emulate", help="run the emulated prototype alone and print where to connect")
-    e.add_argument("--link", choices=("pty", "slcan", "socketcand"), default="pty")
+    e.add_argument("--link", choices=("pty", "virtual", "slcan", "socketcand"), default="pty")
+    e.add_argument("--fd", action="store_true", help="CAN FD (slcan)")
     e.add_argument("--scenario", default="static")
     e.add_argument("--trajectory", type=Path)
     e.add_argument("--config", type=Path, help="rig configuration TOML (examples/*.toml)")

@@ -7,13 +7,16 @@ same host times through `Pipeline.feed_uart`, so replay reproduces live.
 from __future__ import annotations
 
 import math
+from collections import Counter
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from .estimator.online import Estimates, OnlineEstimator
 from .nodes import NodeTracker
+from .protocol.can import CanDecoder
 from .protocol.uart import UartDecoder
+from .transport.can_link import FLAG_ERR, FLAG_EXT, FLAG_RTR
 from .viz import RerunSink
 
 LINK_STATS_PERIOD = 0.5  # s of host time between link-health points
@@ -37,6 +40,7 @@ class Pipeline:
     tracker: NodeTracker = field(default_factory=NodeTracker)
 
     def __post_init__(self) -> None:
+        self.can_decoder: CanDecoder | None = None
         self.parts: list[Estimates] = []
         self._rates = _Rates()
         self.t_last = float("nan")
@@ -44,6 +48,30 @@ class Pipeline:
 
     def feed_uart(self, data: bytes, t_host: float) -> None:
         self._process(self.decoder.feed(data, t_host), t_host)
+
+    def feed_can(self, frames: list[tuple[int, int, bytes]], t_host: float) -> None:
+        """CAN frames as (arbitration id, capture flags, data), all received at t_host."""
+        if self.can_decoder is None:
+            self.can_decoder = CanDecoder()
+        dec = self.can_decoder
+        received = []
+        for can_id, flags, data in frames:
+            got = dec.feed_frame(can_id, data, t_host, extended=bool(flags & FLAG_EXT),
+                                 remote=bool(flags & FLAG_RTR), error=bool(flags & FLAG_ERR))  # fmt: skip
+            if got is not None:
+                received.append(got)
+        self._process(received, t_host)
+
+    def _decoders(self) -> list:
+        return [d for d in (self.decoder, self.can_decoder) if d is not None]
+
+    @property
+    def frames_ok(self) -> int:
+        return sum(d.frames_ok for d in self._decoders())
+
+    @property
+    def frames_rejected(self) -> int:
+        return sum(d.frames_rejected for d in self._decoders())
 
     def _process(self, received, t_host: float) -> None:
         if not received:
@@ -76,7 +104,7 @@ class Pipeline:
         dt = t - r.t
         if dt < LINK_STATS_PERIOD:
             return
-        frames, rejected = self.decoder.frames_ok, self.decoder.frames_rejected
+        frames, rejected = self.frames_ok, self.frames_rejected
         lost = sum(s.samples_lost for s in self.tracker.nodes.values())
         stats = {
             "frames_per_s": (frames - r.frames) / dt,
@@ -88,7 +116,8 @@ class Pipeline:
             self.rerun.link(t, stats)
 
     def finish(self) -> None:
-        self.decoder.flush()
+        for d in self._decoders():
+            d.flush()
         self._emit(self.estimator.update(1))
         if self.rerun is not None:
             self.rerun.close()
@@ -99,10 +128,13 @@ class Pipeline:
     def summary(self) -> dict:
         d = self.decoder
         nodes = self.tracker.summary()
-        return {
-            "frames_ok": d.frames_ok,
-            "frames_rejected": d.frames_rejected,
-            "rejected_by_verdict": {k: v for k, v in sorted(d.counts.items()) if k != "ok"},
+        counts = Counter(d.counts)
+        if self.can_decoder is not None:
+            counts.update(self.can_decoder.counts)
+        out = {
+            "frames_ok": self.frames_ok,
+            "frames_rejected": self.frames_rejected,
+            "rejected_by_verdict": {k: v for k, v in sorted(counts.items()) if k != "ok"},
             "bytes_in": d.bytes_in,
             "bytes_skipped": d.bytes_skipped,
             "samples": sum(n["samples"] for n in nodes.values()),
@@ -112,6 +144,37 @@ class Pipeline:
             "time_alignment": "first-sample" if self.unaligned_time else "host-receive-time",
             "nodes": nodes,
         }
+        if self.can_decoder is not None:
+            out["can_frames_in"] = self.can_decoder.frames_in
+            out["can_frames_dropped"] = self.can_decoder.frames_dropped
+        return out
+
+
+def replay_records(pipeline: Pipeline, records, progress=None) -> None:
+    """Feed capture records through the pipeline as the live run fed them.
+
+    CAN frames recorded one per record with the same receive time were one
+    read: they go in together, as they did live.
+    """
+    from .capture import Kind
+    from .transport.can_link import unpack_frame
+
+    can_batch: list[tuple[int, int, bytes]] = []
+    can_t = math.nan
+    n = len(records)
+    for i, rec in enumerate(records):
+        if can_batch and (rec.kind != Kind.CAN_RX or rec.t_host != can_t):
+            pipeline.feed_can(can_batch, can_t)
+            can_batch = []
+        if rec.kind == Kind.UART_RX:
+            pipeline.feed_uart(rec.payload, rec.t_host)
+        elif rec.kind == Kind.CAN_RX:
+            can_batch.append(unpack_frame(rec.payload))
+            can_t = rec.t_host
+        if progress is not None and (i % 512 == 0 or i == n - 1):
+            progress(i + 1)
+    if can_batch:
+        pipeline.feed_can(can_batch, can_t)
 
 
 ESTIMATE_COLUMNS = (

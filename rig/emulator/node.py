@@ -36,6 +36,7 @@ from .parts import Encoder, IndexedNormal, Motor, SensorErrors
 
 TWO_PI = 2.0 * math.pi
 EMIT_DELAY_S = 20e-6  # from the last sample of a batch to its first byte on the link
+REPLY_STEP_S = 10e-6  # from a command to its reply, and between replies
 RAW_MAX = (1 << (ACCEL_BITS - 1)) - 1
 
 
@@ -82,6 +83,7 @@ class DiscNode:
         self.next_status = 0.0
         self.next_info = 0.0
         self.fixed_axis = (0, 1, 2)[(cfg.node - 1) % 3]
+        self._reply_t = 0.0
 
     # ------------------------------------------------------------ clocks and angle
 
@@ -233,13 +235,20 @@ class DiscNode:
         """React to a message from the host arriving at true time t."""
         if cmd.node not in (self.cfg.node, BROADCAST_NODE):
             return []
+        # Replies leave one after another, after any reply still queued: emission
+        # order is seq order.
+        t_rx = t
+        t = max(t, self._reply_t)
         if isinstance(cmd, TimesyncReq):
-            resp = TimesyncResp(self.cfg.node, cmd.host_ns, self.wire_ticks(t), self.wire_ticks(t + 5e-6))
-            return [(t + 5e-6, self._msg(resp))]
-        extra: list[tuple[float, bytes]] = []
-        result = self._apply(t, cmd, extra)
-        ack = Ack(self.cfg.node, cmd.opcode, cmd_seq, result)
-        return [(t + 10e-6, self._msg(ack))] + [(t + 20e-6, self._msg(m)) for m in extra]
+            msgs: list[Message] = [TimesyncResp(self.cfg.node, cmd.host_ns, self.wire_ticks(t_rx),
+                                                self.wire_ticks(t + REPLY_STEP_S))]  # fmt: skip
+        else:
+            extra: list[Message] = []
+            result = self._apply(t_rx, cmd, extra)
+            msgs = [Ack(self.cfg.node, cmd.opcode, cmd_seq, result), *extra]
+        out = [(t + REPLY_STEP_S * (i + 1), self._msg(m)) for i, m in enumerate(msgs)]
+        self._reply_t = out[-1][0]
+        return out
 
     def _apply(self, t: float, cmd: Command, extra: list) -> int:
         op = cmd.opcode

@@ -80,8 +80,10 @@ class PtyEmulator:
         try:
             while not self._stop.is_set():
                 now = self.now()
-                self._read_commands(now)
+                # Everything up to now first, then the commands that arrived: a reply
+                # must not overtake (in seq order) what the node had already sent.
                 self._write(b"".join(frame(em.message) for em in self.rig.advance(now)))
+                self._read_commands(now)
                 time.sleep(TICK_S)
         except BaseException as e:  # surfaced to the owner through .error
             self.error = e

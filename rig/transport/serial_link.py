@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import serial
 
+from ..protocol.uart import frame
+
 READ_TIMEOUT_S = 0.02
 
 
@@ -29,6 +31,9 @@ class SerialLink:
             return self.port.read(max(1, min(waiting, 1 << 16)))
         except serial.SerialException as e:
             raise SerialLinkError(f"serial port {self.port_name!r} failed: {e}") from e
+
+    def send_message(self, message: bytes) -> None:
+        self.write(frame(message))
 
     def write(self, data: bytes) -> None:
         try:

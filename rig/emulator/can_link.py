@@ -1,0 +1,356 @@
+"""The emulated rig on a CAN bus, reachable through python-can's own interfaces.
+
+One CAN node per disc, every message segmented as SPEC 6 says. Three ways in,
+each the real protocol of a real adapter, so the host connects with
+python-can's own code and nothing of ours on its side:
+
+* `VirtualCanEmulator`: python-can's `virtual` interface (one process).
+* `SlcanEmulator`: an SLCAN (Lawicel ASCII) adapter on a real pty, for
+  `can.Bus(interface="slcan", channel=<pty>)`.
+* `SocketcandEmulator`: a socketcand server on 127.0.0.1, for
+  `can.Bus(interface="socketcand", host="127.0.0.1", port=..., channel="can0")`.
+
+Each runs the rig in real time (or on a given clock) in a thread. Like a CAN
+controller, none of them blocks: frames beyond a bounded queue are dropped
+and counted (`tx_dropped_frames`).
+"""
+
+from __future__ import annotations
+
+import os
+import socket
+import threading
+import time
+import tty
+
+import can
+
+from ..protocol.can import CanDecoder, segment
+from .rig import EmulatedRig
+
+TICK_S = 0.002
+SLCAN_DLC = {n: i for i, n in enumerate((0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64))}
+SLCAN_LEN = {v: k for k, v in SLCAN_DLC.items()}
+
+
+class _CanEmulator:
+    """Runs the rig; subclasses move frames: `_send_frames` out, `_received_frames` in."""
+
+    def __init__(self, rig: EmulatedRig, fd: bool, clock=time.monotonic, t0: float | None = None):
+        self.rig = rig
+        self.fd = fd
+        self.clock = clock
+        self.t0 = clock() if t0 is None else t0
+        self.rx = CanDecoder()
+        self.tx_dropped_frames = 0
+        self.frames_sent = 0
+        self.error: BaseException | None = None
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name=type(self).__name__, daemon=True)
+
+    def now(self) -> float:
+        return self.clock() - self.t0
+
+    def start(self):
+        self._thread.start()
+        return self
+
+    def _run(self) -> None:
+        try:
+            while not self._stop.is_set():
+                now = self.now()
+                # Everything up to now first, then the host's frames (see PtyEmulator).
+                out = [f for em in self.rig.advance(now) for f in segment(em.message, self.fd)]
+                if out:
+                    self._send_frames(out)
+                frames = self._received_frames()
+                if frames:
+                    for header, msg in self.rx.feed(frames, now):
+                        self.rig.receive(now, header, msg)
+                time.sleep(TICK_S)
+        except BaseException as e:  # surfaced to the owner through .error
+            self.error = e
+
+    def _received_frames(self) -> list[tuple[int, bytes]]:
+        raise NotImplementedError
+
+    def _send_frames(self, frames: list[tuple[int, bytes]]) -> None:
+        raise NotImplementedError
+
+    def stop(self) -> None:
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(timeout=5)
+
+    def close(self) -> None:
+        self.stop()
+
+    def __enter__(self):
+        return self.start()
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+class VirtualCanEmulator(_CanEmulator):
+    """On python-can's `virtual` bus `channel` (in this process)."""
+
+    def __init__(self, rig: EmulatedRig, channel: str, fd: bool = True, **kw):
+        super().__init__(rig, fd, **kw)
+        self.channel = channel
+        self.bus = can.Bus(interface="virtual", channel=channel, fd=fd)
+
+    def _received_frames(self):
+        out = []
+        while (m := self.bus.recv(0)) is not None:
+            if m.is_extended_id and not m.is_error_frame and not m.is_remote_frame:
+                out.append((m.arbitration_id, bytes(m.data)))
+        return out
+
+    def _send_frames(self, frames):
+        for can_id, data in frames:
+            self.bus.send(can.Message(arbitration_id=can_id, data=data, is_extended_id=True,
+                                      is_fd=self.fd, bitrate_switch=self.fd))  # fmt: skip
+            self.frames_sent += 1
+
+    def close(self) -> None:
+        super().close()
+        self.bus.shutdown()
+
+
+class _QueuedWriter:
+    """A bounded byte queue in front of a non-blocking file descriptor or socket."""
+
+    def __init__(self, limit_bytes: int = 4 << 20):
+        self.limit = limit_bytes
+        self.buf = bytearray()
+        self.dropped = 0
+
+    def push(self, data: bytes) -> bool:
+        if len(self.buf) + len(data) > self.limit:
+            self.dropped += 1
+            return False
+        self.buf += data
+        return True
+
+    def drain(self, write) -> None:
+        while self.buf:
+            try:
+                n = write(bytes(self.buf[:65536]))
+            except (BlockingIOError, InterruptedError):
+                return
+            except OSError:
+                return  # nobody connected right now: keep the bytes for when someone is
+            if not n:
+                return
+            del self.buf[:n]
+
+
+class SlcanEmulator(_CanEmulator):
+    """An SLCAN (Lawicel) USB-CAN adapter on a pty, with the rig on its bus.
+
+    Answers the commands python-can's slcan interface sends (C, O, L, S0-S8,
+    Y2/Y5, V, N, F, Z), forwards bus frames as `T`/`B` lines only while the
+    channel is open, and puts the host's `T`/`D`/`B` frames on the bus.
+    """
+
+    def __init__(self, rig: EmulatedRig, fd: bool = False, **kw):
+        super().__init__(rig, fd, **kw)
+        self.master, self._slave = os.openpty()
+        tty.setraw(self._slave)
+        os.set_blocking(self.master, False)
+        self.path = os.ttyname(self._slave)
+        self.open = False
+        self._line = bytearray()
+        self._out = _QueuedWriter()
+
+    def _reply(self, text: str) -> None:
+        self._out.push(text.encode() + b"\r")
+
+    def _command(self, line: str, frames: list) -> None:
+        if not line:
+            return
+        c = line[0]
+        if c in "tTdDbBrR":
+            frame = self._parse_frame(line)
+            if frame is None:
+                self._out.push(b"\a")
+                return
+            frames.append(frame)
+            self._reply("Z" if c in "TDB" else "z")
+        elif c == "O" or c == "L":
+            self.open = True
+            self._reply("")
+        elif c == "C":
+            self.open = False
+            self._reply("")
+        elif c == "F":  # status flags: none set
+            self._reply("F00")
+        elif c in "SsYZ":  # bit rates, timestamps: accepted, nothing to emulate
+            self._reply("")
+        elif c == "V":
+            self._reply("V1013")
+        elif c == "N":
+            self._reply("NRIG1")
+        else:
+            self._out.push(b"\a")
+
+    @staticmethod
+    def _parse_frame(line: str) -> tuple[int, bytes] | None:
+        try:
+            ext = line[0] in "TDBR"
+            n_id = 8 if ext else 3
+            can_id = int(line[1 : 1 + n_id], 16)
+            code = int(line[1 + n_id], 16)
+            fd = line[0] in "dDbB"
+            size = SLCAN_LEN[code] if fd else code
+            data = bytes.fromhex(line[2 + n_id : 2 + n_id + 2 * size])
+            if len(data) != size or not ext:
+                return None
+            return can_id, data
+        except (ValueError, IndexError, KeyError):
+            return None
+
+    def _received_frames(self):
+        try:
+            data = os.read(self.master, 65536)
+        except (BlockingIOError, OSError):
+            data = b""
+        frames: list = []
+        if data:
+            self._line += data
+            *lines, rest = self._line.split(b"\r")
+            self._line = bytearray(rest)
+            for line in lines:
+                self._command(line.decode("ascii", "replace").strip("\n"), frames)
+        self._out.drain(lambda b: os.write(self.master, b))
+        return frames
+
+    def _send_frames(self, frames):
+        if not self.open:
+            return  # a closed channel passes nothing on, as a real adapter
+        for can_id, data in frames:
+            kind = "B" if self.fd else "T"
+            dlc = SLCAN_DLC[len(data)] if self.fd else len(data)
+            if self._out.push(f"{kind}{can_id:08X}{dlc:X}{data.hex().upper()}\r".encode()):
+                self.frames_sent += 1
+            else:
+                self.tx_dropped_frames += 1
+        self._out.drain(lambda b: os.write(self.master, b))
+
+    def close(self) -> None:
+        super().close()
+        for fd in (self.master, self._slave):
+            try:
+                os.close(fd)
+            except OSError:
+                pass
+
+
+class SocketcandEmulator(_CanEmulator):
+    """A socketcand server (its text protocol, raw mode) on 127.0.0.1, bus `can0`.
+
+    socketcand carries classic frames only (python-can's client has no FD), so
+    the rig runs CAN 2.0 here.
+    """
+
+    def __init__(self, rig: EmulatedRig, port: int = 0, bus_name: str = "can0", **kw):
+        super().__init__(rig, False, **kw)
+        self.bus_name = bus_name
+        self.server = socket.create_server(("127.0.0.1", port))
+        self.server.setblocking(False)
+        self.port = self.server.getsockname()[1]
+        self.client: socket.socket | None = None
+        self.state = "idle"  # idle -> open -> raw
+        self._in = bytearray()
+        self._out = _QueuedWriter()
+
+    def _accept(self) -> None:
+        try:
+            conn, _ = self.server.accept()
+        except BlockingIOError:
+            return
+        if self.client is not None:  # one client at a time, as socketcand per bus
+            conn.close()
+            return
+        conn.setblocking(False)
+        self.client, self.state, self._in = conn, "idle", bytearray()
+        self._out = _QueuedWriter()
+        self._out.push(b"< hi >")
+
+    def _drop_client(self) -> None:
+        if self.client is not None:
+            self.client.close()
+        self.client, self.state = None, "idle"
+
+    def _received_frames(self):
+        self._accept()
+        frames: list = []
+        if self.client is None:
+            return frames
+        try:
+            data = self.client.recv(65536)
+            if not data:
+                self._drop_client()
+                return frames
+            self._in += data
+        except BlockingIOError:
+            pass
+        except OSError:
+            self._drop_client()
+            return frames
+        while True:
+            start = self._in.find(b"<")
+            end = self._in.find(b">", start + 1)
+            if start < 0 or end < 0:
+                break
+            words = self._in[start + 1 : end].decode("ascii", "replace").split()
+            del self._in[: end + 1]
+            self._command(words, frames)
+        self._flush()
+        return frames
+
+    def _command(self, words: list[str], frames: list) -> None:
+        if not words:
+            return
+        if words[0] == "open" and len(words) == 2:
+            if words[1] != self.bus_name:
+                self._out.push(f"< error no such bus {words[1]} >".encode())
+                return
+            self.state = "open"
+            self._out.push(b"< ok >")
+        elif words[0] == "rawmode" and self.state == "open":
+            self.state = "raw"
+            self._out.push(b"< ok >")
+        elif words[0] == "send" and self.state == "raw" and len(words) >= 3:
+            try:
+                can_id, n = int(words[1], 16), int(words[2], 16)
+                data = bytes(int(b, 16) for b in words[3 : 3 + n])
+            except ValueError:
+                return
+            if len(words[1]) == 8 and len(data) == n:
+                frames.append((can_id, data))
+        else:
+            self._out.push(b"< error unknown command >")
+
+    def _flush(self) -> None:
+        if self.client is not None:
+            self._out.drain(self.client.send)
+
+    def _send_frames(self, frames):
+        if self.client is None or self.state != "raw":
+            return
+        now = time.time()
+        stamp = f"{int(now)}.{int((now % 1) * 1e6):06d}"
+        for can_id, data in frames:
+            if self._out.push(f"< frame {can_id:08X} {stamp} {data.hex().upper()} >".encode()):
+                self.frames_sent += 1
+            else:
+                self.tx_dropped_frames += 1
+        self._flush()
+
+    def close(self) -> None:
+        super().close()
+        self._drop_client()
+        self.server.close()
+

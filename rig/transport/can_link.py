@@ -1,0 +1,83 @@
+"""CAN link through python-can: any of its interfaces, configured as python-can users expect.
+
+`interface`, `channel`, `bitrate`, `fd`, `data_bitrate` and any other keyword
+go to `can.Bus`; left out, python-can reads its own configuration file
+(`~/.canrc`, `can.ini`) and environment, exactly as for any python-can tool.
+"""
+
+from __future__ import annotations
+
+import struct
+
+import can
+
+from ..protocol.can import segment
+
+READ_TIMEOUT_S = 0.02
+MAX_FRAMES_PER_READ = 4096
+# Capture record of one frame: u32 id, u8 flags, data.
+CAN_RECORD = struct.Struct("<IB")
+FLAG_EXT, FLAG_FD, FLAG_BRS, FLAG_ERR, FLAG_RTR = 1, 2, 4, 8, 16
+
+
+class CanLinkError(OSError):
+    pass
+
+
+def frame_flags(m: can.Message) -> int:
+    return ((FLAG_EXT if m.is_extended_id else 0) | (FLAG_FD if m.is_fd else 0)
+            | (FLAG_BRS if m.bitrate_switch else 0) | (FLAG_ERR if m.is_error_frame else 0)
+            | (FLAG_RTR if m.is_remote_frame else 0))  # fmt: skip
+
+
+def pack_frame(m: can.Message) -> bytes:
+    return CAN_RECORD.pack(m.arbitration_id, frame_flags(m)) + bytes(m.data)
+
+
+def unpack_frame(payload: bytes) -> tuple[int, int, bytes]:
+    can_id, flags = CAN_RECORD.unpack_from(payload, 0)
+    return can_id, flags, payload[CAN_RECORD.size :]
+
+
+class CanLink:
+    kind = "can"
+
+    def __init__(self, interface: str | None = None, channel: str | None = None,
+                 bitrate: int | None = None, fd: bool = False, data_bitrate: int | None = None,
+                 **kwargs):  # fmt: skip
+        args = {k: v for k, v in dict(interface=interface, channel=channel, bitrate=bitrate,
+                                      data_bitrate=data_bitrate).items() if v is not None}  # fmt: skip
+        if fd:
+            args["fd"] = True
+        args.update(kwargs)
+        self.fd = fd
+        self.name = f"{interface or 'python-can config'}:{channel or ''}"
+        try:
+            self.bus = can.Bus(**args)
+        except (can.CanError, OSError, ValueError, ImportError, TypeError) as e:
+            raise CanLinkError(f"cannot open CAN bus {self.name}: {e}") from e
+        self.bus_errors = 0
+
+    def read(self) -> list[can.Message]:
+        """Frames received, waiting at most READ_TIMEOUT_S for the first."""
+        try:
+            m = self.bus.recv(READ_TIMEOUT_S)
+            out = []
+            while m is not None and len(out) < MAX_FRAMES_PER_READ:
+                out.append(m)
+                m = self.bus.recv(0)
+        except can.CanError as e:
+            raise CanLinkError(f"CAN bus {self.name} failed: {e}") from e
+        self.bus_errors += sum(1 for m in out if m.is_error_frame)
+        return out
+
+    def send_message(self, message: bytes) -> None:
+        try:
+            for can_id, data in segment(message, self.fd):
+                self.bus.send(can.Message(arbitration_id=can_id, data=data, is_extended_id=True,
+                                          is_fd=self.fd, bitrate_switch=self.fd))  # fmt: skip
+        except can.CanError as e:
+            raise CanLinkError(f"CAN bus {self.name}: send failed: {e}") from e
+
+    def close(self) -> None:
+        self.bus.shutdown()
