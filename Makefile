@@ -6,7 +6,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 DEMO_SECONDS ?= 20
 
-.PHONY: demo test lint bench clean venv
+.PHONY: demo test lint bench clean venv firmware-test vectors
 
 venv: $(STAMP)
 
@@ -20,6 +20,7 @@ $(STAMP): pyproject.toml
 	@touch $@
 
 demo: $(STAMP)
+	@scripts/system-deps demo
 	@if [ -z "$$HEADLESS" ] && { [ -n "$$DISPLAY" ] || [ -n "$$WAYLAND_DISPLAY" ]; }; then \
 	  $(BIN)/rig run --emulate sway --duration $(DEMO_SECONDS) --viewer --record demo.rigcap; \
 	else \
@@ -27,8 +28,21 @@ demo: $(STAMP)
 	fi
 
 test: $(STAMP)
+	@scripts/system-deps test
 	$(BIN)/ruff check rig tests
 	$(BIN)/python -m pytest -q
+	$(MAKE) --no-print-directory firmware-test
+
+# The C core's host tests (CMocka, ASan+UBSan) and, where clang has libFuzzer, ~10 s of fuzzing.
+FW_BUILD := firmware/build/host
+firmware-test:
+	cmake -S firmware -B $(FW_BUILD) -DCMAKE_BUILD_TYPE=Debug
+	cmake --build $(FW_BUILD) -j
+	cd $(FW_BUILD) && ctest --output-on-failure
+
+# Regenerate the golden protocol vectors (protocol/vectors/README.md).
+vectors: $(STAMP)
+	$(BIN)/python protocol/vectors/generate.py
 
 lint: $(STAMP)
 	$(BIN)/ruff check rig tests

@@ -290,6 +290,17 @@ def cmd_emulate(args) -> int:
     return 0
 
 
+def cmd_screenshot(args) -> int:
+    from .screenshot import screenshot
+
+    try:
+        out = screenshot(args.rrd, args.out, args.size)
+    except (FileNotFoundError, RuntimeError) as e:
+        raise UsageError(str(e)) from e
+    print(out)
+    return 0
+
+
 # ------------------------------------------------------------------ parser
 
 
@@ -378,6 +389,11 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--seed", type=int, default=0)
     e.add_argument("--duration", type=float, help="stop after this many seconds (default: Ctrl-C)")
     e.set_defaults(func=cmd_emulate)
+    sh = sub.add_parser("screenshot", help="a PNG of a .rrd recording, from the real viewer run headless")
+    sh.add_argument("rrd", help="rerun recording (.rrd)")
+    sh.add_argument("--out", required=True, help="PNG to write")
+    sh.add_argument("--size", default="1600x1000", help="window size in points (default 1600x1000)")
+    sh.set_defaults(func=cmd_screenshot)
     return p
 
 

@@ -18,7 +18,12 @@ from .estimator.online import AXIS_NAMES, Estimates
 from .nodes import NodeSamples
 
 TIMELINE = "time"
+FLUSH_S = 0.1  # s of data per column block sent to a viewer: the live view's extra latency
+FLUSH_FILE_S = 2.0  # ... and to an .rrd file
+ANGLE_VIEW_PERIOD = 0.2  # s between refreshes of the accel-against-angle view
+ANGLE_VIEW_POINTS = 512
 DEFAULT_MEMORY_LIMIT = "1GiB"  # the viewer's default (75 % of RAM) has wedged machines
+AXIS_COLORS = {"x": (235, 90, 80), "y": (90, 200, 90), "z": (80, 150, 245)}
 
 
 def has_display() -> bool:
@@ -33,14 +38,21 @@ def blueprint() -> rrb.Blueprint:
                 rrb.TimeSeriesView(origin="/fourpoint", name="Specific force (four-point), m/s²"),
             ),
             rrb.Horizontal(
-                rrb.TimeSeriesView(origin="/disc", contents="$origin/*/accel", name="Raw accel per disc, m/s²"),
-                rrb.TimeSeriesView(origin="/disc", contents="$origin/*/dc", name="DC term per disc, m/s²"),
+                rrb.TimeSeriesView(origin="/disc", contents=[f"/disc/{a}/accel" for a in "XYZ"],
+                                   name="Raw accel per disc, m/s²"),
+                rrb.Spatial2DView(origin="/angle", name="Raw accel − DC against disc angle, deg",
+                                  visual_bounds=rrb.VisualBounds2D(x_range=[0.0, 360.0], y_range=[-15.0, 15.0])),
+                rrb.TimeSeriesView(origin="/disc", contents=[f"/disc/{a}/dc" for a in "XYZ"],
+                                   name="DC term per disc, m/s²"),
             ),
             rrb.Horizontal(
                 rrb.TimeSeriesView(origin="/rate", name="Gyro-free body rate, rad/s"),
+                rrb.TimeSeriesView(origin="/disc", contents=[f"/disc/{a}/rate" for a in "XYZ"],
+                                   name="Disc rate (encoder), rad/s"),
                 rrb.TimeSeriesView(origin="/link", name="Link health"),
             ),
         ),
+        rrb.TimePanel(timeline=TIMELINE, state="collapsed", play_state="following"),
         collapse_panels=True,
     )
 
@@ -52,6 +64,9 @@ class RerunSink:
                  connect: str | None = None, memory_limit: str = DEFAULT_MEMORY_LIMIT,
                  recording_id: str | None = None):
         self.rec = rr.RecordingStream("rig", recording_id=recording_id)
+        # One timeline, device time mapped to host time; no log_time/log_tick beside it.
+        self.rec.set_log_time_enabled(False)
+        self.rec.set_log_tick_enabled(False)
         bp = blueprint()
         if save is not None:
             self.rec.save(str(save), default_blueprint=bp)
@@ -61,27 +76,61 @@ class RerunSink:
             self.rec.connect_grpc(connect, default_blueprint=bp)
         else:
             raise ValueError("RerunSink needs save, spawn or connect")
+        # Saved files take big blocks (fewer chunks, quicker to open); a live viewer small ones.
+        self.flush_s = FLUSH_FILE_S if save is not None else FLUSH_S
         self._static_done: set[str] = set()
+        self._angle_t: dict[str, float] = {}
+        self._angle_buf: dict[str, tuple[np.ndarray, np.ndarray]] = {}
+        self._queue: dict[str, tuple[list, list]] = {}
+        self._queue_t0: dict[str, float] = {}
 
     def _cols(self, path: str, t: np.ndarray, values: np.ndarray) -> None:
+        """Queue a column block; blocks go out together every FLUSH_S of data time, so
+        the recording holds a few large chunks, not one per received message."""
         if len(t) == 0:
+            return
+        q = self._queue.setdefault(path, ([], []))
+        q[0].append(np.asarray(t, dtype=np.float64))
+        q[1].append(np.asarray(values, dtype=np.float64))
+        if t[-1] - self._queue_t0.setdefault(path, float(t[0])) >= self.flush_s:
+            self._flush(path)
+
+    def _flush(self, path: str) -> None:
+        ts, vs = self._queue.pop(path, ([], []))
+        self._queue_t0.pop(path, None)
+        if not ts:
             return
         rr.send_columns(
             path,
-            indexes=[rr.TimeColumn(TIMELINE, duration=t)],
-            columns=rr.Scalars.columns(scalars=np.asarray(values, dtype=np.float64)),
+            indexes=[rr.TimeColumn(TIMELINE, duration=np.concatenate(ts))],
+            columns=rr.Scalars.columns(scalars=np.concatenate(vs)),
             recording=self.rec,
         )
 
-    def _name(self, path: str, name: str) -> None:
+    def _name(self, path: str, name: str, axis: str | None = None, width: float = 1.5) -> None:
         if path not in self._static_done:
-            self.rec.log(path, rr.SeriesLines(names=name), static=True)
+            color = AXIS_COLORS.get((axis or "").lower())
+            self.rec.log(path, rr.SeriesLines(names=name, colors=color, widths=width), static=True)
             self._static_done.add(path)
 
     def samples(self, axis_name: str, ns: NodeSamples) -> None:
         path = f"disc/{axis_name}/accel"
-        self._name(path, f"disc {axis_name} (node {ns.node})")
+        self._name(path, f"disc {axis_name} (node {ns.node})", axis_name, 1.0)
         self._cols(path, ns.t, ns.accel)
+        if len(ns.t) == 0:
+            return
+        # Against angle: the newest samples as points (x: angle in degrees), a few times a second.
+        ang, acc = self._angle_buf.get(axis_name, (np.zeros(0), np.zeros(0)))
+        ang = np.concatenate((ang, np.degrees(ns.angle)))[-ANGLE_VIEW_POINTS:]
+        acc = np.concatenate((acc, ns.accel))[-ANGLE_VIEW_POINTS:]
+        self._angle_buf[axis_name] = (ang, acc)
+        if ns.t[-1] - self._angle_t.get(axis_name, -1e9) < ANGLE_VIEW_PERIOD:
+            return
+        self._angle_t[axis_name] = float(ns.t[-1])
+        pts = np.column_stack([ang, -(acc - np.mean(acc))])  # 2D views grow downwards: flip y
+        self.rec.set_time(TIMELINE, duration=float(ns.t[-1]))
+        color = AXIS_COLORS[axis_name.lower()]
+        self.rec.log(f"angle/{axis_name}", rr.Points2D(pts, colors=color, radii=0.8))
 
     def estimates(self, e: Estimates) -> None:
         if len(e) == 0:
@@ -89,16 +138,18 @@ class RerunSink:
         for i, ax in enumerate(AXIS_NAMES):
             for group, values in (("fused", e.f), ("fourpoint", e.f4)):
                 path = f"{group}/f{ax}"
-                self._name(path, f"f{ax}")
+                self._name(path, f"f{ax}", ax)
                 self._cols(path, e.t, values[:, i])
             for sign, tag in ((1, "plus"), (-1, "minus")):
                 path = f"fused/sigma/f{ax}_{tag}"
-                self._name(path, f"f{ax} {'+' if sign > 0 else '-'}1σ")
+                self._name(path, f"f{ax} {'+' if sign > 0 else '-'}1σ", ax, 0.5)
                 self._cols(path, e.t, e.f[:, i] + sign * e.f_sigma[:, i])
-            self._name(f"rate/w{ax}", f"w{ax}")
+            self._name(f"rate/w{ax}", f"w{ax}", ax)
             self._cols(f"rate/w{ax}", e.t, e.w[:, i])
-            self._name(f"disc/{ax.upper()}/dc", f"dc disc {ax.upper()}")
+            self._name(f"disc/{ax.upper()}/dc", f"dc disc {ax.upper()}", ax)
             self._cols(f"disc/{ax.upper()}/dc", e.t, e.dc[:, i])
+            self._name(f"disc/{ax.upper()}/rate", f"disc {ax.upper()} rate", ax)
+            self._cols(f"disc/{ax.upper()}/rate", e.t, e.disc_rate[:, i])
         self._cols("link/valid", e.t, e.valid.astype(np.float64))
 
     def link(self, t: float, stats: dict[str, float]) -> None:
@@ -107,5 +158,7 @@ class RerunSink:
             self._cols(f"link/{key}", tt, np.array([value]))
 
     def close(self) -> None:
+        for path in list(self._queue):
+            self._flush(path)
         self.rec.flush()
         self.rec.disconnect()

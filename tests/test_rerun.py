@@ -34,3 +34,28 @@ def test_replay_writes_a_valid_rrd_with_columns(tmp_path):
     # Every raw sample reached the recording.
     raw_rows = rows["/disc/Z/accel"]
     assert raw_rows > 4 * 3900 * 0.9
+
+
+def _colourful_pixels_per_view(png):
+    import matplotlib.image as mpimg
+
+    img = mpimg.imread(str(png))[..., :3]
+    h, w, _ = img.shape
+    sat = img.max(axis=2) - img.min(axis=2) > 0.3  # plotted lines and points; the UI is grey
+    rows = [(0.05, 0.33), (0.37, 0.64), (0.68, 0.95)]  # the blueprint's 2 + 3 + 3 views
+    thirds = [(0, 1 / 3), (1 / 3, 2 / 3), (2 / 3, 1)]
+    cols = [[(0.0, 0.5), (0.5, 1.0)], thirds, thirds]
+    return [int(sat[int(y0 * h) : int(y1 * h), int(x0 * w) : int(x1 * w)].sum())
+            for (y0, y1), cs in zip(rows, cols, strict=True) for x0, x1 in cs]  # fmt: skip
+
+
+def test_headless_screenshot_shows_every_view_plotted(tmp_path):
+    """The real viewer, headless on loopback, renders the recording: every view has data."""
+    from rig.screenshot import screenshot
+
+    cap, rrd, png = tmp_path / "c.rigcap", tmp_path / "s.rrd", tmp_path / "s.png"
+    assert main(["simulate", "--scenario", "sway", "--duration", "5", "--out", str(cap)]) == 0
+    assert main(["replay", str(cap), "--rrd", str(rrd)]) == 0
+    screenshot(rrd, png, "1600x1000")
+    counts = _colourful_pixels_per_view(png)
+    assert len(counts) == 8 and min(counts) > 500, counts

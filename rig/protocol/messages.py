@@ -110,6 +110,8 @@ def check_message(raw: bytes | bytearray | memoryview) -> Header:
     version, mtype, node, seq, length = HEADER.unpack_from(raw, 0)
     if HEADER_SIZE + length + CRC_SIZE != size:
         raise ProtocolError("length", f"length field {length} but {size} bytes decoded")
+    if length > MAX_PAYLOAD:
+        raise ProtocolError("length", f"length field {length} > MAX_PAYLOAD {MAX_PAYLOAD}")
     (crc_wire,) = struct.unpack_from("<I", raw, size - CRC_SIZE)
     if crc32(memoryview(raw)[: size - CRC_SIZE]) != crc_wire:
         raise ProtocolError("crc", "checksum mismatch")

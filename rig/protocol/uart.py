@@ -106,7 +106,12 @@ class UartDecoder:
         return got
 
     def flush(self) -> None:
-        """End of stream: whatever waits for a delimiter is a truncated frame."""
-        if self._buf:
+        """End of stream: whatever waits for a delimiter is a truncated frame (unless it
+        is the rest of an oversize run, already given its verdict)."""
+        if self._discarding:
+            self.bytes_skipped += len(self._buf)
+            self._buf = bytearray()
+            self._discarding = False
+        elif self._buf:
             self._reject("truncated", f"{len(self._buf)} bytes at end of stream", len(self._buf))
             self._buf = bytearray()

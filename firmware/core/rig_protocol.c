@@ -1,0 +1,402 @@
+/* rig wire protocol, version 1: messages (protocol/SPEC.md, sections 2 and 5). */
+#include "rig_protocol.h"
+
+#include <string.h>
+
+_Static_assert(sizeof(float) == 4, "f32 fields need a 32-bit float");
+_Static_assert(RIG_MAX_MESSAGE == 1024u, "SPEC 2: MAX_MESSAGE");
+_Static_assert(RIG_MAX_BATCH == 200u, "SPEC 5.1: the largest batch");
+
+const char *rig_verdict_name(rig_verdict_t v)
+{
+    static const char *const names[RIG_VERDICT_COUNT] = {
+        "ok", "oversize", "cobs", "short", "length", "crc", "unknown_version", "unknown_type", "malformed", "truncated",
+    };
+    if (v < RIG_OK || v >= RIG_VERDICT_COUNT) {
+        return "?";
+    }
+    return names[v];
+}
+
+/* ------------------------------------------------------------------ bytes */
+
+void rig_put_u16(uint8_t *p, uint16_t v)
+{
+    p[0] = (uint8_t)v;
+    p[1] = (uint8_t)(v >> 8);
+}
+
+void rig_put_u32(uint8_t *p, uint32_t v)
+{
+    for (unsigned i = 0; i < 4u; i++) {
+        p[i] = (uint8_t)(v >> (8u * i));
+    }
+}
+
+void rig_put_u64(uint8_t *p, uint64_t v)
+{
+    for (unsigned i = 0; i < 8u; i++) {
+        p[i] = (uint8_t)(v >> (8u * i));
+    }
+}
+
+void rig_put_f32(uint8_t *p, float v)
+{
+    uint32_t bits;
+    memcpy(&bits, &v, sizeof bits);
+    rig_put_u32(p, bits);
+}
+
+uint16_t rig_get_u16(const uint8_t *p)
+{
+    return (uint16_t)(p[0] | (uint16_t)(p[1] << 8));
+}
+
+uint32_t rig_get_u32(const uint8_t *p)
+{
+    return (uint32_t)p[0] | (uint32_t)p[1] << 8 | (uint32_t)p[2] << 16 | (uint32_t)p[3] << 24;
+}
+
+uint64_t rig_get_u64(const uint8_t *p)
+{
+    return (uint64_t)rig_get_u32(p) | (uint64_t)rig_get_u32(p + 4) << 32;
+}
+
+float rig_get_f32(const uint8_t *p)
+{
+    uint32_t bits = rig_get_u32(p);
+    float v;
+    memcpy(&v, &bits, sizeof v);
+    return v;
+}
+
+/* ------------------------------------------------------------------ CRC */
+
+/* CRC-32/ISO-HDLC, reflected polynomial 0xEDB88320, four bits per step (64-byte table). */
+uint32_t rig_crc32(uint32_t crc, const uint8_t *data, size_t len)
+{
+    static const uint32_t table[16] = {
+        0x00000000u, 0x1DB71064u, 0x3B6E20C8u, 0x26D930ACu, 0x76DC4190u, 0x6B6B51F4u, 0x4DB26158u, 0x5005713Cu,
+        0xEDB88320u, 0xF00F9344u, 0xD6D6A3E8u, 0xCB61B38Cu, 0x9B64C2B0u, 0x86D3D2D4u, 0xA00AE278u, 0xBDBDF21Cu,
+    };
+    crc = ~crc;
+    for (size_t i = 0; i < len; i++) {
+        crc ^= data[i];
+        crc = (crc >> 4) ^ table[crc & 0x0Fu];
+        crc = (crc >> 4) ^ table[crc & 0x0Fu];
+    }
+    return ~crc;
+}
+
+/* ------------------------------------------------------------------ samples */
+
+bool rig_sample_pack(uint8_t record[RIG_SAMPLE_RECORD_SIZE], const rig_sample_t *s)
+{
+    if (s->raw < RIG_ACCEL_MIN || s->raw > RIG_ACCEL_MAX || s->flags > 0x0Fu) {
+        return false;
+    }
+    uint32_t word = ((uint32_t)s->raw & 0xFFFFFu) | (uint32_t)s->flags << RIG_ACCEL_BITS;
+    rig_put_u16(record, s->angle);
+    record[2] = (uint8_t)word;
+    record[3] = (uint8_t)(word >> 8);
+    record[4] = (uint8_t)(word >> 16);
+    return true;
+}
+
+rig_sample_t rig_sample_get(const rig_samples_t *s, uint16_t k)
+{
+    const uint8_t *r = s->records + (size_t)k * RIG_SAMPLE_RECORD_SIZE;
+    uint32_t word = (uint32_t)r[2] | (uint32_t)r[3] << 8 | (uint32_t)r[4] << 16;
+    uint32_t v = word & 0xFFFFFu;
+    rig_sample_t out;
+    out.angle = rig_get_u16(r);
+    out.raw = (int32_t)(v ^ 0x80000u) - (int32_t)0x80000; /* sign-extend 20 bits */
+    out.flags = (uint8_t)(word >> RIG_ACCEL_BITS);
+    return out;
+}
+
+/* ------------------------------------------------------------------ encode */
+
+static size_t finish(uint8_t version, uint8_t type, uint8_t node, uint8_t seq, size_t len, uint8_t *buf)
+{
+    buf[0] = version;
+    buf[1] = type;
+    buf[2] = node;
+    buf[3] = seq;
+    rig_put_u16(buf + 4, (uint16_t)len);
+    size_t body = RIG_HEADER_SIZE + len;
+    rig_put_u32(buf + body, rig_crc32(0, buf, body));
+    return body + RIG_CRC_SIZE;
+}
+
+size_t rig_pack_message(uint8_t version, uint8_t type, uint8_t node, uint8_t seq, const uint8_t *payload,
+                        size_t len, uint8_t *buf, size_t cap)
+{
+    if (len > RIG_MAX_PAYLOAD || cap < RIG_HEADER_SIZE + len + RIG_CRC_SIZE || (len > 0 && payload == NULL)) {
+        return 0;
+    }
+    if (len > 0) {
+        memmove(buf + RIG_HEADER_SIZE, payload, len);
+    }
+    return finish(version, type, node, seq, len, buf);
+}
+
+static size_t payload_size(const rig_msg_t *msg)
+{
+    switch (msg->type) {
+    case RIG_MSG_SAMPLES:
+        if (msg->u.samples.n < 1u || msg->u.samples.n > RIG_MAX_BATCH || msg->u.samples.records == NULL) {
+            return 0;
+        }
+        return RIG_SAMPLES_HEADER_SIZE + (size_t)msg->u.samples.n * RIG_SAMPLE_RECORD_SIZE;
+    case RIG_MSG_DEVICE_INFO:
+        return RIG_DEVICE_INFO_SIZE;
+    case RIG_MSG_STATUS:
+        return RIG_STATUS_SIZE;
+    case RIG_MSG_TIMESYNC_REQ:
+        return RIG_TIMESYNC_REQ_SIZE;
+    case RIG_MSG_TIMESYNC_RESP:
+        return RIG_TIMESYNC_RESP_SIZE;
+    case RIG_MSG_COMMAND:
+        if (msg->u.command.args_len > RIG_MAX_PAYLOAD - 1u ||
+            (msg->u.command.args_len > 0u && msg->u.command.args == NULL)) {
+            return 0;
+        }
+        return 1u + msg->u.command.args_len;
+    case RIG_MSG_ACK:
+        return RIG_ACK_SIZE;
+    default:
+        return 0;
+    }
+}
+
+size_t rig_encode(const rig_msg_t *msg, uint8_t node, uint8_t seq, uint8_t *buf, size_t cap)
+{
+    size_t len = payload_size(msg);
+    if (len == 0 || cap < RIG_HEADER_SIZE + len + RIG_CRC_SIZE) {
+        return 0;
+    }
+    uint8_t *p = buf + RIG_HEADER_SIZE;
+    switch (msg->type) {
+    case RIG_MSG_SAMPLES: {
+        const rig_samples_t *s = &msg->u.samples;
+        rig_put_u32(p, s->first_index);
+        rig_put_u32(p + 4, s->t0);
+        rig_put_u32(p + 8, s->span);
+        memmove(p + RIG_SAMPLES_HEADER_SIZE, s->records, (size_t)s->n * RIG_SAMPLE_RECORD_SIZE);
+        break;
+    }
+    case RIG_MSG_DEVICE_INFO: {
+        const rig_device_info_t *d = &msg->u.device_info;
+        p[0] = d->fw_major;
+        p[1] = d->fw_minor;
+        p[2] = d->fw_patch;
+        p[3] = d->sensor_part;
+        p[4] = d->disc_axis;
+        p[5] = d->encoder_bits;
+        rig_put_u16(p + 6, d->batch_size);
+        rig_put_u32(p + 8, d->timestamp_hz);
+        rig_put_f32(p + 12, d->odr_hz);
+        rig_put_f32(p + 16, d->scale);
+        rig_put_f32(p + 20, d->range);
+        rig_put_f32(p + 24, d->radius_m);
+        rig_put_f32(p + 28, d->mount_angle_rad);
+        rig_put_f32(p + 32, d->tilt_rad);
+        rig_put_f32(p + 36, d->filter_delay_s);
+        rig_put_f32(p + 40, d->encoder_latency_s);
+        rig_put_f32(p + 44, d->noise_density);
+        rig_put_u32(p + 48, d->serial);
+        break;
+    }
+    case RIG_MSG_STATUS: {
+        const rig_status_t *s = &msg->u.status;
+        rig_put_u32(p, s->t_now);
+        rig_put_u32(p + 4, s->uptime_ms);
+        rig_put_u32(p + 8, s->samples_dropped);
+        rig_put_u32(p + 12, s->tx_errors);
+        rig_put_u32(p + 16, s->frames_sent);
+        rig_put_f32(p + 20, s->disc_rate);
+        rig_put_u16(p + 24, (uint16_t)s->temperature_cC);
+        rig_put_u16(p + 26, s->flags);
+        break;
+    }
+    case RIG_MSG_TIMESYNC_REQ:
+        rig_put_u64(p, msg->u.timesync_req.host_ns);
+        break;
+    case RIG_MSG_TIMESYNC_RESP:
+        rig_put_u64(p, msg->u.timesync_resp.host_ns);
+        rig_put_u32(p + 8, msg->u.timesync_resp.t_rx);
+        rig_put_u32(p + 12, msg->u.timesync_resp.t_tx);
+        break;
+    case RIG_MSG_COMMAND:
+        p[0] = msg->u.command.opcode;
+        if (msg->u.command.args_len > 0u) {
+            memmove(p + 1, msg->u.command.args, msg->u.command.args_len);
+        }
+        break;
+    default: /* RIG_MSG_ACK; payload_size() refused every other type */
+        p[0] = msg->u.ack.opcode;
+        p[1] = msg->u.ack.cmd_seq;
+        p[2] = msg->u.ack.result;
+        p[3] = 0;
+        break;
+    }
+    return finish(RIG_VERSION, msg->type, node, seq, len, buf);
+}
+
+/* ------------------------------------------------------------------ decode */
+
+static size_t payload_min(uint8_t type)
+{
+    switch (type) {
+    case RIG_MSG_SAMPLES:
+        return RIG_SAMPLES_HEADER_SIZE + RIG_SAMPLE_RECORD_SIZE;
+    case RIG_MSG_DEVICE_INFO:
+        return RIG_DEVICE_INFO_SIZE;
+    case RIG_MSG_STATUS:
+        return RIG_STATUS_SIZE;
+    case RIG_MSG_TIMESYNC_REQ:
+        return RIG_TIMESYNC_REQ_SIZE;
+    case RIG_MSG_TIMESYNC_RESP:
+        return RIG_TIMESYNC_RESP_SIZE;
+    case RIG_MSG_COMMAND:
+        return 1;
+    case RIG_MSG_ACK:
+        return RIG_ACK_SIZE;
+    default:
+        return 0; /* unknown type */
+    }
+}
+
+static rig_verdict_t decode_device_info(const uint8_t *p, rig_device_info_t *d)
+{
+    d->fw_major = p[0];
+    d->fw_minor = p[1];
+    d->fw_patch = p[2];
+    d->sensor_part = p[3];
+    d->disc_axis = p[4];
+    d->encoder_bits = p[5];
+    d->batch_size = rig_get_u16(p + 6);
+    d->timestamp_hz = rig_get_u32(p + 8);
+    d->odr_hz = rig_get_f32(p + 12);
+    d->scale = rig_get_f32(p + 16);
+    d->range = rig_get_f32(p + 20);
+    d->radius_m = rig_get_f32(p + 24);
+    d->mount_angle_rad = rig_get_f32(p + 28);
+    d->tilt_rad = rig_get_f32(p + 32);
+    d->filter_delay_s = rig_get_f32(p + 36);
+    d->encoder_latency_s = rig_get_f32(p + 40);
+    d->noise_density = rig_get_f32(p + 44);
+    d->serial = rig_get_u32(p + 48);
+    /* SPEC 5.2 consistency; NaN fails the comparisons, as it must. */
+    if (d->disc_axis > 2u || d->encoder_bits < 1u || d->encoder_bits > 16u || d->timestamp_hz == 0u ||
+        !(d->scale > 0.0f) || !(d->odr_hz > 0.0f)) {
+        return RIG_MALFORMED;
+    }
+    return RIG_OK;
+}
+
+rig_verdict_t rig_decode(const uint8_t *buf, size_t len, rig_header_t *h, rig_msg_t *msg)
+{
+    if (len < RIG_MIN_MESSAGE) {
+        return RIG_SHORT;
+    }
+    h->version = buf[0];
+    h->type = buf[1];
+    h->node = buf[2];
+    h->seq = buf[3];
+    h->length = rig_get_u16(buf + 4);
+    if ((size_t)h->length + RIG_MIN_MESSAGE != len || h->length > RIG_MAX_PAYLOAD) {
+        return RIG_LENGTH;
+    }
+    if (rig_crc32(0, buf, len - RIG_CRC_SIZE) != rig_get_u32(buf + len - RIG_CRC_SIZE)) {
+        return RIG_CRC;
+    }
+    if (h->version != RIG_VERSION) {
+        return RIG_UNKNOWN_VERSION;
+    }
+    size_t min = payload_min(h->type);
+    if (min == 0) {
+        return RIG_UNKNOWN_TYPE;
+    }
+    if (h->length < min) {
+        return RIG_MALFORMED;
+    }
+    const uint8_t *p = buf + RIG_HEADER_SIZE;
+    rig_msg_t m;
+    memset(&m, 0, sizeof m);
+    m.type = h->type;
+    switch (h->type) {
+    case RIG_MSG_SAMPLES: {
+        size_t records = (size_t)h->length - RIG_SAMPLES_HEADER_SIZE;
+        if (records % RIG_SAMPLE_RECORD_SIZE != 0u) {
+            return RIG_MALFORMED;
+        }
+        m.u.samples.first_index = rig_get_u32(p);
+        m.u.samples.t0 = rig_get_u32(p + 4);
+        m.u.samples.span = rig_get_u32(p + 8);
+        m.u.samples.n = (uint16_t)(records / RIG_SAMPLE_RECORD_SIZE);
+        m.u.samples.records = p + RIG_SAMPLES_HEADER_SIZE;
+        break;
+    }
+    case RIG_MSG_DEVICE_INFO:
+        if (decode_device_info(p, &m.u.device_info) != RIG_OK) {
+            return RIG_MALFORMED;
+        }
+        break;
+    case RIG_MSG_STATUS:
+        m.u.status.t_now = rig_get_u32(p);
+        m.u.status.uptime_ms = rig_get_u32(p + 4);
+        m.u.status.samples_dropped = rig_get_u32(p + 8);
+        m.u.status.tx_errors = rig_get_u32(p + 12);
+        m.u.status.frames_sent = rig_get_u32(p + 16);
+        m.u.status.disc_rate = rig_get_f32(p + 20);
+        m.u.status.temperature_cC = (int16_t)((int32_t)rig_get_u16(p + 24) - ((p[25] & 0x80u) ? 0x10000 : 0));
+        m.u.status.flags = rig_get_u16(p + 26);
+        break;
+    case RIG_MSG_TIMESYNC_REQ:
+        m.u.timesync_req.host_ns = rig_get_u64(p);
+        break;
+    case RIG_MSG_TIMESYNC_RESP:
+        m.u.timesync_resp.host_ns = rig_get_u64(p);
+        m.u.timesync_resp.t_rx = rig_get_u32(p + 8);
+        m.u.timesync_resp.t_tx = rig_get_u32(p + 12);
+        break;
+    case RIG_MSG_COMMAND:
+        m.u.command.opcode = p[0];
+        m.u.command.args_len = (uint16_t)(h->length - 1u);
+        m.u.command.args = p + 1;
+        break;
+    default: /* RIG_MSG_ACK */
+        m.u.ack.opcode = p[0];
+        m.u.ack.cmd_seq = p[1];
+        m.u.ack.result = p[2];
+        break;
+    }
+    *msg = m;
+    return RIG_OK;
+}
+
+rig_ack_result_t rig_command_parse(const rig_command_t *cmd, float *arg)
+{
+    switch (cmd->opcode) {
+    case RIG_OP_START:
+    case RIG_OP_STOP:
+    case RIG_OP_GET_INFO:
+    case RIG_OP_GET_STATUS:
+    case RIG_OP_RESET_COUNTERS:
+        return RIG_ACK_OK; /* arguments a later version appends are ignored (SPEC 2.2) */
+    case RIG_OP_SET_ODR:
+    case RIG_OP_SET_RANGE:
+    case RIG_OP_SET_SPEED:
+        if (cmd->args_len != 4u || cmd->args == NULL) {
+            return RIG_ACK_BAD_LENGTH;
+        }
+        if (arg != NULL) {
+            *arg = rig_get_f32(cmd->args);
+        }
+        return RIG_ACK_OK;
+    default:
+        return RIG_ACK_UNKNOWN_OPCODE;
+    }
+}

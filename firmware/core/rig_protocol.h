@@ -1,0 +1,231 @@
+/*
+ * rig wire protocol, version 1: messages (protocol/SPEC.md, sections 2 and 5).
+ *
+ * Portable C11, no allocation, no platform code. Every function works on
+ * caller-provided buffers. Encoders return the number of bytes written, 0
+ * when the buffer is too small or a field is out of range; the decoder
+ * returns the verdict of SPEC 3.
+ *
+ * Decoded messages point into the buffer they were decoded from (SAMPLES
+ * records, COMMAND arguments): they are valid as long as that buffer is.
+ */
+#ifndef RIG_PROTOCOL_H
+#define RIG_PROTOCOL_H
+
+#include <stdbool.h>
+#include <stddef.h>
+#include <stdint.h>
+
+#ifdef __cplusplus
+extern "C" {
+#endif
+
+#define RIG_VERSION 1u
+#define RIG_HEADER_SIZE 6u
+#define RIG_CRC_SIZE 4u
+#define RIG_MAX_PAYLOAD 1014u
+#define RIG_MAX_MESSAGE (RIG_HEADER_SIZE + RIG_MAX_PAYLOAD + RIG_CRC_SIZE) /* 1024 */
+#define RIG_MIN_MESSAGE (RIG_HEADER_SIZE + RIG_CRC_SIZE)                   /* 10 */
+#define RIG_NODE_HOST 0u
+#define RIG_NODE_BROADCAST 255u
+
+#define RIG_SAMPLES_HEADER_SIZE 12u
+#define RIG_SAMPLE_RECORD_SIZE 5u
+#define RIG_MAX_BATCH ((RIG_MAX_PAYLOAD - RIG_SAMPLES_HEADER_SIZE) / RIG_SAMPLE_RECORD_SIZE) /* 200 */
+#define RIG_ACCEL_BITS 20u
+#define RIG_ACCEL_MIN (-(1L << 19))
+#define RIG_ACCEL_MAX ((1L << 19) - 1)
+#define RIG_SAMPLE_ENC_ERR 0x01u /* sample flags, after shifting the word right by 20 */
+#define RIG_SAMPLE_SAT 0x02u
+
+#define RIG_DEVICE_INFO_SIZE 52u
+#define RIG_STATUS_SIZE 28u
+#define RIG_TIMESYNC_REQ_SIZE 8u
+#define RIG_TIMESYNC_RESP_SIZE 16u
+#define RIG_ACK_SIZE 4u
+#define RIG_TEMPERATURE_NONE (-32768)
+
+typedef enum {
+    RIG_MSG_SAMPLES = 0x01,
+    RIG_MSG_DEVICE_INFO = 0x02,
+    RIG_MSG_STATUS = 0x03,
+    RIG_MSG_TIMESYNC_REQ = 0x04,
+    RIG_MSG_TIMESYNC_RESP = 0x05,
+    RIG_MSG_COMMAND = 0x06,
+    RIG_MSG_ACK = 0x07
+} rig_msg_type_t;
+
+typedef enum {
+    RIG_OP_START = 1,
+    RIG_OP_STOP = 2,
+    RIG_OP_GET_INFO = 3,
+    RIG_OP_GET_STATUS = 4,
+    RIG_OP_SET_ODR = 5,
+    RIG_OP_SET_RANGE = 6,
+    RIG_OP_SET_SPEED = 7,
+    RIG_OP_RESET_COUNTERS = 8
+} rig_opcode_t;
+
+typedef enum {
+    RIG_ACK_OK = 0,
+    RIG_ACK_UNKNOWN_OPCODE = 1,
+    RIG_ACK_BAD_ARGUMENT = 2,
+    RIG_ACK_BAD_LENGTH = 3,
+    RIG_ACK_NOT_ALLOWED = 4,
+    RIG_ACK_UNSUPPORTED = 5
+} rig_ack_result_t;
+
+/* Verdicts of SPEC 3, in the order the checks run. RIG_PENDING is no
+ * verdict: the UART decoder has not completed a frame yet. */
+typedef enum {
+    RIG_PENDING = -1,
+    RIG_OK = 0,
+    RIG_OVERSIZE,
+    RIG_COBS,
+    RIG_SHORT,
+    RIG_LENGTH,
+    RIG_CRC,
+    RIG_UNKNOWN_VERSION,
+    RIG_UNKNOWN_TYPE,
+    RIG_MALFORMED,
+    RIG_TRUNCATED,
+    RIG_VERDICT_COUNT
+} rig_verdict_t;
+
+/* The verdict's name as SPEC 3 spells it ("ok", "crc", ...); "?" if out of range. */
+const char *rig_verdict_name(rig_verdict_t v);
+
+typedef struct {
+    uint8_t version;
+    uint8_t type;
+    uint8_t node; /* sender; destination for host -> node */
+    uint8_t seq;
+    uint16_t length; /* payload bytes */
+} rig_header_t;
+
+typedef struct {
+    uint16_t angle; /* 65536 per revolution */
+    int32_t raw;    /* 20-bit two's complement value, RIG_ACCEL_MIN..RIG_ACCEL_MAX */
+    uint8_t flags;  /* 4 bits: RIG_SAMPLE_ENC_ERR, RIG_SAMPLE_SAT, 2 reserved */
+} rig_sample_t;
+
+typedef struct {
+    uint32_t first_index;
+    uint32_t t0;
+    uint32_t span;
+    uint16_t n;               /* 1..RIG_MAX_BATCH */
+    const uint8_t *records;   /* n packed 5-byte records (rig_sample_pack/unpack) */
+} rig_samples_t;
+
+typedef struct {
+    uint8_t fw_major, fw_minor, fw_patch;
+    uint8_t sensor_part; /* 0 emulated, 1 ADXL355, 2 ADXL357, 255 other */
+    uint8_t disc_axis;   /* 0 X, 1 Y, 2 Z */
+    uint8_t encoder_bits;
+    uint16_t batch_size;
+    uint32_t timestamp_hz;
+    float odr_hz;
+    float scale;
+    float range;
+    float radius_m;
+    float mount_angle_rad;
+    float tilt_rad;
+    float filter_delay_s;
+    float encoder_latency_s;
+    float noise_density;
+    uint32_t serial;
+} rig_device_info_t;
+
+typedef struct {
+    uint32_t t_now;
+    uint32_t uptime_ms;
+    uint32_t samples_dropped;
+    uint32_t tx_errors;
+    uint32_t frames_sent;
+    float disc_rate;
+    int16_t temperature_cC; /* RIG_TEMPERATURE_NONE when the part has none */
+    uint16_t flags;
+} rig_status_t;
+
+typedef struct {
+    uint64_t host_ns;
+} rig_timesync_req_t;
+
+typedef struct {
+    uint64_t host_ns;
+    uint32_t t_rx;
+    uint32_t t_tx;
+} rig_timesync_resp_t;
+
+typedef struct {
+    uint8_t opcode;
+    uint16_t args_len;     /* 0..RIG_MAX_PAYLOAD-1 */
+    const uint8_t *args;   /* may be NULL when args_len is 0 */
+} rig_command_t;
+
+typedef struct {
+    uint8_t opcode;
+    uint8_t cmd_seq;
+    uint8_t result; /* rig_ack_result_t, or a code a newer node defines */
+} rig_ack_t;
+
+/* One message's content; `type` says which member is valid. */
+typedef struct {
+    uint8_t type; /* rig_msg_type_t */
+    union {
+        rig_samples_t samples;
+        rig_device_info_t device_info;
+        rig_status_t status;
+        rig_timesync_req_t timesync_req;
+        rig_timesync_resp_t timesync_resp;
+        rig_command_t command;
+        rig_ack_t ack;
+    } u;
+} rig_msg_t;
+
+/* CRC-32/ISO-HDLC (SPEC 2.1), chainable like zlib's crc32: start with 0. */
+uint32_t rig_crc32(uint32_t crc, const uint8_t *data, size_t len);
+
+/* Pack one sample into a 5-byte record; false if raw is not a 20-bit value or flags > 0xF. */
+bool rig_sample_pack(uint8_t record[RIG_SAMPLE_RECORD_SIZE], const rig_sample_t *s);
+/* Sample k (0..n-1) of a SAMPLES message. */
+rig_sample_t rig_sample_get(const rig_samples_t *s, uint16_t k);
+
+/* Message content -> header + payload + CRC in buf. Returns the message size, or 0 if buf is
+ * too small or the content cannot be encoded (unknown type, SAMPLES n outside 1..200,
+ * COMMAND arguments longer than 1013 bytes). The caller keeps the sequence counter. */
+size_t rig_encode(const rig_msg_t *msg, uint8_t node, uint8_t seq, uint8_t *buf, size_t cap);
+
+/* Low level: header + CRC around `len` payload bytes with any version and type (payload may be
+ * buf + RIG_HEADER_SIZE already). Returns the message size, or 0 if len > RIG_MAX_PAYLOAD or
+ * buf is too small. */
+size_t rig_pack_message(uint8_t version, uint8_t type, uint8_t node, uint8_t seq, const uint8_t *payload,
+                        size_t len, uint8_t *buf, size_t cap);
+
+/* Message bytes -> verdict (SPEC 3, message-level checks: short .. malformed). *h is filled
+ * whenever len >= RIG_MIN_MESSAGE (for an unknown_version message it tells who speaks which
+ * version), *msg only for RIG_OK (neither may be NULL). Trailing payload bytes past a type's
+ * fields are ignored. */
+rig_verdict_t rig_decode(const uint8_t *buf, size_t len, rig_header_t *h, rig_msg_t *msg);
+
+/* A node's check of a COMMAND's arguments (SPEC 5.5): RIG_ACK_UNKNOWN_OPCODE for an opcode
+ * this version does not define, RIG_ACK_BAD_LENGTH when an opcode that takes an f32 does not
+ * get exactly 4 argument bytes, else RIG_ACK_OK, with the f32 in *arg for SET_ODR, SET_RANGE
+ * and SET_SPEED (arg may be NULL). Range checks of the value are the node's. */
+rig_ack_result_t rig_command_parse(const rig_command_t *cmd, float *arg);
+
+/* Little-endian helpers, exported for the ports and the tests. */
+void rig_put_u16(uint8_t *p, uint16_t v);
+void rig_put_u32(uint8_t *p, uint32_t v);
+void rig_put_u64(uint8_t *p, uint64_t v);
+void rig_put_f32(uint8_t *p, float v);
+uint16_t rig_get_u16(const uint8_t *p);
+uint32_t rig_get_u32(const uint8_t *p);
+uint64_t rig_get_u64(const uint8_t *p);
+float rig_get_f32(const uint8_t *p);
+
+#ifdef __cplusplus
+}
+#endif
+
+#endif /* RIG_PROTOCOL_H */

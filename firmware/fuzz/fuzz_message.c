@@ -1,0 +1,96 @@
+/*
+ * libFuzzer target: the message decoder and the command parser a node runs
+ * on every message the host sends it.
+ *
+ * Input: message bytes. Checks: no memory or UB fault, an accepted message
+ * re-encodes to exactly its bytes (or, with trailing bytes a later version
+ * may append, to their prefix), the command parser answers the result SPEC
+ * 5.5 prescribes, and framing then stream-decoding the bytes gives the same
+ * verdict as decoding them directly.
+ */
+#include <stddef.h>
+#include <stdint.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "rig_cobs.h"
+#include "rig_protocol.h"
+
+#define CHECK(cond) \
+    do { \
+        if (!(cond)) { \
+            abort(); \
+        } \
+    } while (0)
+
+static uint8_t out[RIG_MAX_MESSAGE];
+static uint8_t wire[RIG_COBS_MAX(4096u) + 1u];
+static rig_uart_decoder_t dec;
+
+static void check_command(const uint8_t *payload, size_t len)
+{
+    rig_command_t c = {payload[0], (uint16_t)(len - 1u), payload + 1};
+    float arg = 0.0f;
+    rig_ack_result_t r = rig_command_parse(&c, &arg);
+    switch (c.opcode) {
+    case RIG_OP_SET_ODR:
+    case RIG_OP_SET_RANGE:
+    case RIG_OP_SET_SPEED:
+        CHECK(r == (c.args_len == 4u ? RIG_ACK_OK : RIG_ACK_BAD_LENGTH));
+        if (r == RIG_ACK_OK) {
+            float want = rig_get_f32(c.args);
+            CHECK(memcmp(&want, &arg, sizeof arg) == 0);
+        }
+        break;
+    case RIG_OP_START:
+    case RIG_OP_STOP:
+    case RIG_OP_GET_INFO:
+    case RIG_OP_GET_STATUS:
+    case RIG_OP_RESET_COUNTERS:
+        CHECK(r == RIG_ACK_OK);
+        break;
+    default:
+        CHECK(r == RIG_ACK_UNKNOWN_OPCODE);
+    }
+}
+
+int LLVMFuzzerTestOneInput(const uint8_t *data, size_t size)
+{
+    if (size > 4096u) {
+        return 0;
+    }
+    rig_header_t h;
+    rig_msg_t m;
+    rig_verdict_t v = rig_decode(data, size, &h, &m);
+    CHECK((v >= RIG_SHORT && v <= RIG_MALFORMED) || v == RIG_OK);
+    if (size >= 1u) {
+        check_command(data, size); /* the parser on any bytes */
+    }
+    if (v == RIG_OK) {
+        if (m.type == RIG_MSG_COMMAND) {
+            check_command(data + RIG_HEADER_SIZE, h.length);
+        }
+        size_t n = rig_encode(&m, h.node, h.seq, out, sizeof out);
+        if (!(m.type == RIG_MSG_SAMPLES && m.u.samples.n > RIG_MAX_BATCH)) {
+            CHECK(n >= RIG_MIN_MESSAGE && n <= size);
+            if (n == size) {
+                /* the ACK's reserved byte is re-encoded as 0 */
+                CHECK(memcmp(out, data, n - RIG_CRC_SIZE) == 0 || (m.type == RIG_MSG_ACK && data[9] != 0u));
+            } else {
+                /* trailing bytes dropped: the same header but its length, the payload's prefix */
+                size_t known = m.type == RIG_MSG_ACK ? 3u : n - RIG_MIN_MESSAGE;
+                CHECK(memcmp(out, data, 4) == 0);
+                CHECK(memcmp(out + RIG_HEADER_SIZE, data + RIG_HEADER_SIZE, known) == 0);
+            }
+        }
+    }
+    /* framed and stream-decoded: the same verdict, or oversize past 1029 encoded bytes */
+    size_t w = rig_uart_frame(data, size, wire, sizeof wire);
+    CHECK(w >= size + 2u);
+    rig_uart_decoder_init(&dec);
+    size_t used;
+    rig_verdict_t sv = rig_uart_feed(&dec, wire, w, &used, &h, &m);
+    CHECK(used == w || sv == RIG_OVERSIZE);
+    CHECK(sv == (w - 1u > RIG_UART_MAX_ENCODED ? RIG_OVERSIZE : v));
+    return 0;
+}

@@ -1,0 +1,555 @@
+#!/usr/bin/env python3
+"""Generate the golden test vectors of protocol/SPEC.md with the Python codec.
+
+    .venv/bin/python protocol/vectors/generate.py           # (re)write the JSON files and the fuzz seed corpus
+    .venv/bin/python protocol/vectors/generate.py --check   # exit 1 if the checked-in files differ
+
+Every vector states the content it was built from and the verdict SPEC 3
+gives it; the script builds its bytes with `rig.protocol` and refuses to
+write anything unless the codec, fed those bytes, gives back exactly that
+content and verdict. The JSON files are the golden truth (README.md beside
+this file); this script is only how they were made.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import random
+import re
+import struct
+import sys
+import zlib
+from pathlib import Path
+from typing import Any
+
+HERE = Path(__file__).resolve().parent
+ROOT = HERE.parent.parent
+sys.path.insert(0, str(ROOT))
+
+from rig.protocol import (  # noqa: E402
+    Ack,
+    Command,
+    DeviceInfo,
+    MsgType,
+    Opcode,
+    ProtocolError,
+    SampleBatch,
+    Status,
+    TimesyncReq,
+    TimesyncResp,
+    UartDecoder,
+    decode,
+    encode,
+    frame,
+)
+from rig.protocol.messages import HEADER, pack_message, pack_sample_records  # noqa: E402
+
+CORPUS = ROOT / "firmware" / "fuzz" / "corpus"
+FILES = ("samples", "device_info", "status", "timesync", "command", "ack", "malformed")
+# Verdicts after which the header is known good (the CRC matched).
+HEADER_VERDICTS = ("ok", "unknown_version", "unknown_type", "malformed")
+# Opcodes taking one f32 argument; the others take none (SPEC 5.5).
+F32_OPCODES = (Opcode.SET_ODR, Opcode.SET_RANGE, Opcode.SET_SPEED)
+ACK_OK, ACK_UNKNOWN_OPCODE, ACK_BAD_LENGTH = 0, 1, 3
+
+
+def f32(x: float) -> dict[str, Any]:
+    """An f32 field: its exact value (as JSON number, or "nan"/"inf"/"-inf") and its 4 wire bytes."""
+    raw = struct.pack("<f", x)
+    v = struct.unpack("<f", raw)[0]
+    if math.isnan(v):
+        shown: float | str = "nan"
+    elif math.isinf(v):
+        shown = "inf" if v > 0 else "-inf"
+    else:
+        shown = v
+    return {"f32": shown, "hex": raw.hex()}
+
+
+def f32_bits(bits: int) -> float:
+    return struct.unpack("<f", struct.pack("<I", bits))[0]
+
+
+def recrc(body: bytes) -> bytes:
+    """Header+payload with a freshly computed CRC: for messages the encoder refuses to build."""
+    return body + struct.pack("<I", zlib.crc32(body))
+
+
+def raw_message(version: int, mtype: int, node: int, seq: int, payload: bytes, length: int | None = None) -> bytes:
+    n = len(payload) if length is None else length
+    return recrc(HEADER.pack(version, mtype, node, seq, n) + payload)
+
+
+class Builder:
+    def __init__(self) -> None:
+        self.files: dict[str, list[dict[str, Any]]] = {f: [] for f in FILES}
+        self.names: set[str] = set()
+
+    # ------------------------------------------------------------ adding
+    def add(
+        self,
+        file: str,
+        name: str,
+        description: str,
+        verdict: str,
+        *,
+        message: bytes | None,
+        uart: bytes | None = None,
+        fields: dict[str, Any] | None = None,
+        reencoded: bytes | None = None,
+    ) -> None:
+        assert name not in self.names, name
+        self.names.add(name)
+        uart = frame(message) if uart is None else uart
+        assert message is not None or uart is not None
+        v: dict[str, Any] = {"name": name, "description": description, "verdict": verdict}
+        v["message"] = None if message is None else message.hex()
+        v["uart"] = uart.hex()
+        if message is not None and verdict in HEADER_VERDICTS:
+            version, mtype, node, seq, length = HEADER.unpack_from(message, 0)
+            v["header"] = {"version": version, "type": mtype, "node": node, "seq": seq, "length": length}
+        if verdict == "ok":
+            assert fields is not None and message is not None
+            v["fields"] = fields
+            if reencoded is not None and reencoded != message:
+                v["reencoded"] = reencoded.hex()
+        else:
+            assert fields is None and reencoded is None
+        self._verify(v, message, uart)
+        self.files[file].append(v)
+
+    def ok(self, file: str, name: str, description: str, msg: Any, seq: int, fields: dict[str, Any]) -> None:
+        self.add(file, name, description, "ok", message=encode(msg, seq), fields=fields)
+
+    def bad(self, name: str, description: str, verdict: str, message: bytes | None, uart: bytes | None = None) -> None:
+        self.add("malformed", name, description, verdict, message=message, uart=uart)
+
+    # ------------------------------------------------------------ self-check
+    @staticmethod
+    def _verify(v: dict[str, Any], message: bytes | None, uart: bytes) -> None:
+        """The Python codec must give the verdict the vector states, or nothing is written."""
+        verdict = v["verdict"]
+        if message is not None:
+            try:
+                decode(message)
+                got = "ok"
+            except ProtocolError as e:
+                got = e.verdict
+            assert got == verdict, (v["name"], got, verdict)
+        dec = UartDecoder()
+        out = dec.feed(uart)
+        dec.flush()
+        assert dict(dec.counts) == {verdict: 1}, (v["name"], dict(dec.counts))
+        assert dec.bytes_skipped == (0 if verdict == "ok" else len(uart)), v["name"]
+        if verdict == "ok":
+            ((h, m),) = out
+            assert h.seq == v["header"]["seq"]
+            assert encode(m, h.seq) == bytes.fromhex(v.get("reencoded", v["message"])), v["name"]
+
+    # ------------------------------------------------------------ output
+    def render(self) -> dict[str, str]:
+        out = {}
+        for f, vectors in self.files.items():
+            doc = {
+                "comment": "Golden vectors of protocol/SPEC.md, made by generate.py; see README.md. Do not edit.",
+                "vectors": vectors,
+            }
+            text = json.dumps(doc, indent=2, ensure_ascii=False) + "\n"
+            # leaf objects (headers, f32 fields, sample records) on one line
+            text = re.sub(r"\{\n[^{}\[\]]*?\n\s*\}", lambda m: re.sub(r"\n\s*", " ", m.group(0)), text)
+            out[f"{f}.json"] = text
+        return out
+
+    def corpus(self) -> dict[str, bytes]:
+        """Fuzz seeds: UART and message bytes of every malformed vector and of the first two of each other file."""
+        out = {}
+        for file, vectors in self.files.items():
+            for v in vectors if file == "malformed" else vectors[:2]:
+                out[f"uart/{v['name']}"] = bytes.fromhex(v["uart"])
+                if v["message"] is not None:
+                    out[f"message/{v['name']}"] = bytes.fromhex(v["message"])
+        return out
+
+
+# ---------------------------------------------------------------- content
+
+
+def samples_fields(first: int, t0: int, span: int, angle: list[int], raw: list[int], flags: list[int]) -> dict:
+    return {
+        "first_index": first,
+        "t0": t0,
+        "span": span,
+        "n": len(angle),
+        "samples": [{"angle": a, "raw": r, "flags": f} for a, r, f in zip(angle, raw, flags, strict=True)],
+    }
+
+
+def add_samples(b: Builder) -> None:
+    rng = random.Random(20240601)
+
+    def one(name: str, desc: str, node: int, seq: int, first: int, t0: int, span: int, angle, raw, flags) -> None:
+        batch = SampleBatch(node, seq, first, t0, span, pack_sample_records(angle, raw, flags))
+        b.ok("samples", name, desc, batch, seq, samples_fields(first, t0, span, angle, raw, flags))
+
+    one("samples_n1", "one sample, span 0", 1, 0, 0, 0, 0, [12345], [-1000], [0])
+
+    def rand(n: int, fl: int) -> tuple[list[int], list[int], list[int]]:
+        return (
+            [rng.randrange(1 << 16) for _ in range(n)],
+            [rng.randrange(-(1 << 19), 1 << 19) for _ in range(n)],
+            [rng.randrange(fl) for _ in range(n)],
+        )
+
+    one("samples_n32", "the default batch of 32 samples", 2, 17, 123456, 0xFFFFFF00, 7749, *rand(32, 4))
+    one("samples_n200_max", "the largest batch, 200 samples", 3, 255, 0x7FFFFFFF, 4_000_000_000, 49750, *rand(200, 4))
+    lo, hi = -(1 << 19), (1 << 19) - 1
+    one(
+        "samples_limits",
+        "20-bit limits, angles 0 and 65535, every defined flag combination (ENC_ERR, SAT)",
+        127, 1, 0xFFFFFFFF, 0xFFFFFFFF, 0x80000000,
+        [0, 65535, 0, 65535, 1, 32768, 65534, 0],
+        [lo, hi, 0, -1, 1, lo + 1, hi - 1, 0],
+        [0, 1, 2, 3, 3, 2, 1, 0],
+    )  # fmt: skip
+    one(
+        "samples_reserved_flags",
+        "reserved flag bits 22-23 set: a sender sends them as 0, a receiver passes them on",
+        4, 9, 1, 2, 3, [100, 200, 300, 400], [5, -5, 0, hi], [4, 8, 12, 15],
+    )  # fmt: skip
+    one("samples_n2_zero_span", "two samples with span 0", 1, 2, 10, 20, 0, [0, 0], [0, 0], [0, 0])
+
+
+def info_fields(i: DeviceInfo) -> dict:
+    return {
+        "fw_major": i.fw_version[0],
+        "fw_minor": i.fw_version[1],
+        "fw_patch": i.fw_version[2],
+        "sensor_part": int(i.sensor_part),
+        "disc_axis": i.disc_axis,
+        "encoder_bits": i.encoder_bits,
+        "batch_size": i.batch_size,
+        "timestamp_hz": i.timestamp_hz,
+        **{k: f32(getattr(i, k)) for k in INFO_F32},
+        "serial": i.serial,
+    }
+
+
+INFO_F32 = (
+    "odr_hz", "scale", "range", "radius_m", "mount_angle_rad", "tilt_rad",
+    "filter_delay_s", "encoder_latency_s", "noise_density",
+)  # fmt: skip
+
+
+def nonzero_seq(make, skip: int = 0) -> tuple[int, bytes]:
+    """The first seq for which make(seq) gives a message without a 0x00 byte past `skip` (COBS block edges)."""
+    for seq in range(1, 256):
+        m = make(seq)
+        if 0 not in m[skip:]:
+            return seq, m
+    raise AssertionError("no seq gives a message without a zero byte")
+
+
+def add_device_info(b: Builder) -> None:
+    b.ok("device_info", "device_info_default", "the emulator's defaults (ADXL355 at 8 g, 14-bit encoder)",
+         DeviceInfo(1), 0, info_fields(DeviceInfo(1)))  # fmt: skip
+    adxl357 = DeviceInfo(
+        2, (1, 2, 3), 2, 0, 14, 32, 1_000_000, 4000.0, 19.5e-6 * 9.80665, 40 * 9.80665, 0.0051,
+        -0.0123, 0.002, 1.5e-3, 2e-6, 80e-6 * 9.80665, 0xDEADBEEF,
+    )  # fmt: skip
+    b.ok("device_info", "device_info_adxl357", "an ADXL357 node about X", adxl357, 42, info_fields(adxl357))
+    extreme = DeviceInfo(
+        127, (255, 255, 255), 255, 1, 16, 65535, 0xFFFFFFFF, f32_bits(0x7F7FFFFF), f32_bits(1),
+        math.inf, f32_bits(0x7F7FFFFF), f32_bits(1), -0.0, f32_bits(0x80000001), -math.inf,
+        math.nan, 0xFFFFFFFF,
+    )  # fmt: skip
+    b.ok("device_info", "device_info_extremes",
+         "every integer at its maximum, encoder_bits 16, f32 max, subnormals, -0, infinities and NaN",
+         extreme, 200, info_fields(extreme))  # fmt: skip
+    low = DeviceInfo(3, (0, 0, 0), 0, 2, 1, 0, 1, f32_bits(1), f32_bits(1), 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0)
+    b.ok("device_info", "device_info_minimums", "the smallest values a receiver accepts: encoder_bits 1, "
+         "timestamp_hz 1, the smallest positive odr_hz and scale", low, 0, info_fields(low))  # fmt: skip
+
+    # A payload longer than 52 bytes: the appended bytes are ignored (SPEC 2.2).
+    info = DeviceInfo(5, odr_hz=1000.0, serial=7)
+    msg = pack_message(MsgType.DEVICE_INFO, 5, 6, info.payload() + bytes(range(1, 21)))
+    b.add("device_info", "device_info_trailing_bytes", "20 bytes appended to the payload, ignored (SPEC 2.2)",
+          "ok", message=msg, fields=info_fields(info), reencoded=encode(info, 6))  # fmt: skip
+
+    # The largest message (1024 bytes) without a zero byte: 1029 COBS bytes, the largest UART frame.
+    nz = [f32_bits(0x40490FDB + k) for k in range(9)]  # about pi: no zero byte in any field
+    big = DeviceInfo(9, (1, 1, 1), 1, 1, 14, 257, 0x01010101, *nz, 0x01010101)
+    pad = bytes((k % 255) + 1 for k in range(1014 - 52))
+    seq, msg = nonzero_seq(lambda s: pack_message(MsgType.DEVICE_INFO, 9, s, big.payload() + pad))
+    assert len(msg) == 1024 and len(frame(msg)) == 1030
+    b.add("device_info", "device_info_max_message",
+          "the largest message, 1024 bytes, no zero byte: the largest UART frame, 1029 bytes + delimiter",
+          "ok", message=msg, fields=info_fields(big), reencoded=encode(big, seq))  # fmt: skip
+    # COBS block edges: the encoding ends on a full 254-byte block. A message under 256 bytes has a
+    # zero in its length field (offset 5), so the 260-byte one ends with 254 non-zero bytes after it.
+    for total, wire in ((260, 1 + 5 + 1 + 254 + 1), (508, 1 + 254 + 1 + 254 + 1)):
+        seq, msg = nonzero_seq(
+            lambda s, t=total: pack_message(MsgType.DEVICE_INFO, 9, s, big.payload() + pad[: t - 62]), skip=6
+        )
+        assert len(msg) == total and len(frame(msg)) == wire
+        b.add("device_info", f"device_info_cobs_{total}",
+              f"{total} bytes, the last 254 or more without a zero byte: the COBS encoding ends on a full block",
+              "ok", message=msg, fields=info_fields(big), reencoded=encode(big, seq))  # fmt: skip
+
+
+def status_fields(s: Status) -> dict:
+    return {
+        "t_now": s.t_now,
+        "uptime_ms": s.uptime_ms,
+        "samples_dropped": s.samples_dropped,
+        "tx_errors": s.tx_errors,
+        "frames_sent": s.frames_sent,
+        "disc_rate": f32(s.disc_rate),
+        "temperature_cC": s.temperature_cC,
+        "flags": s.flags,
+    }
+
+
+def add_status(b: Builder) -> None:
+    cases = [
+        ("status_default", "no temperature sensor: temperature_cC -32768", Status(1), 0),
+        ("status_streaming", "a streaming node at 25.12 °C",
+         Status(2, 99, 5, 7, 1, 1000, 99.5, 2512, 1), 77),
+        ("status_extremes", "counters at 2^32-1, temperature 32767, every flag bit",
+         Status(127, 0xFFFFFFFF, 0xFFFFFFFF, 0xFFFFFFFF, 0xFFFFFFFF, 0xFFFFFFFF, -3000.25, 32767, 0xFFFF), 255),
+        ("status_faults", "encoder fault, sensor fault, disc stalled; temperature -32768; disc_rate NaN",
+         Status(3, 1, 2, 3, 4, 5, math.nan, -32768, 0x000E), 128),
+        ("status_negative_temperature", "temperature -40.00 °C, disc_rate -0",
+         Status(4, 10, 20, 30, 40, 50, -0.0, -4000, 0), 3),
+    ]  # fmt: skip
+    for name, desc, s, seq in cases:
+        b.ok("status", name, desc, s, seq, status_fields(s))
+    s = Status(1, 1, 2, 3, 4, 5, 6.0, 7, 8)
+    msg = pack_message(MsgType.STATUS, 1, 9, s.payload() + b"\x00\xff\x00\xff")
+    b.add("status", "status_trailing_bytes", "4 bytes appended to the payload, ignored (SPEC 2.2)",
+          "ok", message=msg, fields=status_fields(s), reencoded=encode(s, 9))  # fmt: skip
+
+
+def add_timesync(b: Builder) -> None:
+    for name, desc, node, host_ns, seq in [
+        ("timesync_req_zero", "host_ns 0", 1, 0, 0),
+        ("timesync_req_typical", "a host clock in 2023, to node 2", 2, 1_700_000_000_123_456_789, 10),
+        ("timesync_req_u64_max", "host_ns 2^64 - 1, broadcast", 255, (1 << 64) - 1, 255),
+        ("timesync_req_u64_near_max", "host_ns 2^64 - 2", 3, (1 << 64) - 2, 1),
+        ("timesync_req_2_63", "host_ns 2^63 (top bit only)", 1, 1 << 63, 2),
+    ]:
+        b.ok("timesync", name, desc, TimesyncReq(node, host_ns), seq, {"host_ns": host_ns})
+    for name, desc, node, host_ns, t_rx, t_tx, seq in [
+        ("timesync_resp_typical", "answer to the typical request", 2, 1_700_000_000_123_456_789,
+         4_000_000_000, 4_000_000_050, 11),
+        ("timesync_resp_u64_max", "host_ns 2^64 - 1, ticks wrapping", 1, (1 << 64) - 1, 0xFFFFFFFF, 4, 0),
+        ("timesync_resp_u64_near_max", "host_ns 2^64 - 2, ticks 0", 127, (1 << 64) - 2, 0, 0, 200),
+    ]:  # fmt: skip
+        fields = {"host_ns": host_ns, "t_rx": t_rx, "t_tx": t_tx}
+        b.ok("timesync", name, desc, TimesyncResp(node, host_ns, t_rx, t_tx), seq, fields)
+
+
+def command_fields(c: Command) -> dict:
+    arg = f32(struct.unpack("<f", c.args)[0]) if len(c.args) == 4 else None
+    if c.opcode in F32_OPCODES:
+        check = ACK_OK if len(c.args) == 4 else ACK_BAD_LENGTH
+    elif c.opcode in tuple(Opcode):
+        check = ACK_OK
+    else:
+        check = ACK_UNKNOWN_OPCODE
+    return {"opcode": c.opcode, "args": c.args.hex(), "arg_f32": arg, "arg_check": check}
+
+
+def add_command(b: Builder) -> None:
+    seq = 0
+
+    def one(name: str, desc: str, c: Command) -> None:
+        nonlocal seq
+        seq += 1
+        b.ok("command", name, desc, c, seq, command_fields(c))
+
+    for op in Opcode:
+        if op in F32_OPCODES:
+            continue
+        one(f"command_{op.name.lower()}", f"{op.name}, no argument", Command(1, op))
+    values = {Opcode.SET_ODR: 4000.0, Opcode.SET_RANGE: 8 * 9.80665, Opcode.SET_SPEED: 125.66370614359172}
+    for op, value in values.items():
+        one(f"command_{op.name.lower()}", f"{op.name} {value}", Command(2, op, struct.pack("<f", value)))
+        one(f"command_{op.name.lower()}_no_arg", f"{op.name} without its f32: the node answers bad length",
+            Command(2, op))  # fmt: skip
+    one("command_set_speed_nan", "SET_SPEED NaN: well formed (the node answers bad argument)",
+        Command(3, Opcode.SET_SPEED, struct.pack("<f", math.nan)))  # fmt: skip
+    one("command_set_odr_negative_zero", "SET_ODR -0", Command(3, Opcode.SET_ODR, struct.pack("<f", -0.0)))
+    one("command_set_range_inf", "SET_RANGE +inf", Command(3, Opcode.SET_RANGE, struct.pack("<f", math.inf)))
+    one("command_set_odr_5_bytes", "SET_ODR with 5 argument bytes: bad length",
+        Command(1, Opcode.SET_ODR, struct.pack("<f", 4000.0) + b"\x01"))  # fmt: skip
+    one("command_set_speed_3_bytes", "SET_SPEED with 3 argument bytes: bad length",
+        Command(1, Opcode.SET_SPEED, b"\x00\x00\x80"))  # fmt: skip
+    one("command_start_with_f32", "START with an f32 it does not take: ignored (SPEC 2.2)",
+        Command(1, Opcode.START, struct.pack("<f", 1.0)))  # fmt: skip
+    one("command_start_broadcast", "START to every node (255)", Command(255, Opcode.START))
+    one("command_stop_broadcast", "STOP to every node (255)", Command(255, Opcode.STOP))
+    for op in (0, 9, 0x7F, 0xFF):
+        one(f"command_unknown_opcode_{op}", f"opcode {op}: well formed, the node answers unknown opcode",
+            Command(1, op, b"\x01\x02"))  # fmt: skip
+    one("command_long_args", "GET_INFO with 1013 argument bytes, the largest COMMAND",
+        Command(4, Opcode.GET_INFO, bytes(k & 0xFF for k in range(1013))))  # fmt: skip
+
+
+def add_ack(b: Builder) -> None:
+    seq = 100
+    for result in range(6):
+        for op in Opcode:
+            seq += 1
+            fields = {"opcode": int(op), "cmd_seq": (seq * 7) & 0xFF, "result": result}
+            b.ok("ack", f"ack_{op.name.lower()}_result_{result}", f"ACK of {op.name}, result {result}",
+                 Ack(1 + result, op, fields["cmd_seq"], result), seq, fields)  # fmt: skip
+    b.ok("ack", "ack_unknown_opcode_255", "ACK of opcode 255: unknown opcode",
+         Ack(7, 255, 0, 1), 0, {"opcode": 255, "cmd_seq": 0, "result": 1})  # fmt: skip
+    b.ok("ack", "ack_result_unassigned", "result 200, not assigned: still a NACK, accepted",
+         Ack(7, 1, 255, 200), 1, {"opcode": 1, "cmd_seq": 255, "result": 200})  # fmt: skip
+    msg = pack_message(MsgType.ACK, 8, 2, bytes([4, 9, 0, 0xAA]))
+    b.add("ack", "ack_reserved_nonzero", "reserved byte 0xAA: ignored, re-encoded as 0",
+          "ok", message=msg, fields={"opcode": 4, "cmd_seq": 9, "result": 0},
+          reencoded=encode(Ack(8, 4, 9, 0), 2))  # fmt: skip
+
+
+def add_malformed(b: Builder) -> None:
+    status = encode(Status(1, 1, 2, 3, 4, 5, 6.0, 7, 8), 5)
+    samples = encode(SampleBatch(2, 0, 1, 2, 3, pack_sample_records([1, 2], [3, 4], [0, 0])), 6)
+
+    def flip(m: bytes, pos: int, bit: int = 0) -> bytes:
+        return m[:pos] + bytes([m[pos] ^ (1 << bit)]) + m[pos + 1 :]
+
+    # crc
+    b.bad("crc_payload_bit", "one payload bit flipped", "crc", flip(status, 10))
+    b.bad("crc_header_node_bit", "the node byte flipped", "crc", flip(samples, 2, 3))
+    b.bad(
+        "crc_field_wrong",
+        "the CRC field off by one",
+        "crc",
+        status[:-4] + struct.pack("<I", zlib.crc32(status[:-4]) + 1),
+    )
+    b.bad(
+        "crc_before_version",
+        "version 2 and a bad CRC: the CRC is checked first",
+        "crc",
+        flip(raw_message(2, 3, 1, 0, bytes(28)), 6),
+    )
+    b.bad("crc_all_zero_payload_bad", "a zero CRC over a zero message", "crc", bytes(10))
+    # short
+    b.bad("short_empty", "COBS decodes to an empty message", "short", b"")
+    b.bad("short_1_byte", "one byte", "short", b"\x01")
+    b.bad("short_9_bytes", "9 bytes, one less than the smallest message", "short", status[:9])
+    # length
+    b.bad("length_field_too_large", "length field one more than the payload", "length",
+          raw_message(1, 3, 1, 0, Status(1).payload(), length=29))  # fmt: skip
+    b.bad("length_field_too_small", "length field one less than the payload", "length",
+          raw_message(1, 3, 1, 0, Status(1).payload(), length=27))  # fmt: skip
+    b.bad("length_message_cut", "last byte lost", "length", status[:-1])
+    b.bad("length_over_max_payload", "a consistent length field of MAX_PAYLOAD + 1 (fits the UART limit)",
+          "length", raw_message(1, 3, 1, 0, Status(1).payload() + bytes(1015 - 28)))  # fmt: skip
+    b.bad("length_extra_byte", "one byte appended after the CRC", "length", status + b"\x55")
+    b.bad("length_10_bytes_nonzero_length", "10 bytes with length 1", "length", raw_message(1, 6, 1, 0, b"", length=1))
+    # unknown_version
+    for ver in (0, 2, 255):
+        b.bad(f"unknown_version_{ver}", f"version {ver}, CRC good", "unknown_version",
+              raw_message(ver, 3, 4, 0, Status(4).payload()))  # fmt: skip
+    b.bad("unknown_version_before_type", "version 2 and type 0x7E: the version is checked first",
+          "unknown_version", raw_message(2, 0x7E, 5, 0, b""))  # fmt: skip
+    # unknown_type
+    for t in (0x00, 0x08, 0x7E, 0xFF):
+        b.bad(
+            f"unknown_type_0x{t:02x}", f"type 0x{t:02x}, CRC good", "unknown_type", raw_message(1, t, 1, 0, b"\x01\x02")
+        )
+    b.bad("unknown_type_before_malformed", "type 0x08 with an empty payload: the type is checked first",
+          "unknown_type", raw_message(1, 0x08, 1, 0, b""))  # fmt: skip
+    # malformed: shorter than the minimum
+    for t, size in [(MsgType.SAMPLES, 0), (MsgType.SAMPLES, 12), (MsgType.SAMPLES, 16), (MsgType.DEVICE_INFO, 51),
+                    (MsgType.STATUS, 27), (MsgType.TIMESYNC_REQ, 7), (MsgType.TIMESYNC_RESP, 15),
+                    (MsgType.COMMAND, 0), (MsgType.ACK, 3)]:  # fmt: skip
+        b.bad(f"malformed_{t.name.lower()}_payload_{size}", f"{t.name} payload of {size} bytes, below its minimum",
+              "malformed", raw_message(1, t, 1, 0, bytes(range(1, size + 1))))  # fmt: skip
+    # malformed: SAMPLES not 12 + 5n
+    for size in (18, 19, 20, 21, 1013):
+        b.bad(f"malformed_samples_payload_{size}", f"SAMPLES payload of {size} bytes: not 12 + 5n",
+              "malformed", raw_message(1, MsgType.SAMPLES, 1, 0, bytes(size)))  # fmt: skip
+    # malformed: DEVICE_INFO inconsistent
+    for name, kw in [("disc_axis_3", {"disc_axis": 3}), ("disc_axis_255", {"disc_axis": 255}),
+                     ("encoder_bits_0", {"encoder_bits": 0}), ("encoder_bits_17", {"encoder_bits": 17}),
+                     ("timestamp_hz_0", {"timestamp_hz": 0}), ("scale_0", {"scale": 0.0}),
+                     ("scale_negative", {"scale": -1.0}), ("scale_nan", {"scale": math.nan}),
+                     ("odr_hz_0", {"odr_hz": 0.0}), ("odr_hz_negative_zero", {"odr_hz": -0.0}),
+                     ("odr_hz_nan", {"odr_hz": math.nan})]:  # fmt: skip
+        b.bad(f"malformed_device_info_{name}", f"DEVICE_INFO with {name.replace('_', ' ')}", "malformed",
+              encode(DeviceInfo(1, **kw), 0))  # fmt: skip
+    # cobs
+    b.bad(
+        "cobs_code_past_end", "a code byte announcing more bytes than the frame has", "cobs", None, b"\x05\x01\x02\x00"
+    )
+    b.bad(
+        "cobs_full_block_cut", "a 0xFF code followed by 10 bytes", "cobs", None, b"\xff" + bytes(range(1, 11)) + b"\x00"
+    )
+    fr = bytearray(frame(status))
+    fr[0] = len(fr)  # the first code byte now points past the delimiter
+    assert 0 not in fr[:-1]
+    b.bad("cobs_first_code_past_end", "a valid frame whose first code byte is corrupted to point past its end",
+          "cobs", None, bytes(fr))  # fmt: skip
+    # oversize
+    body = bytes((k % 255) + 1 for k in range(1015))
+    _, over = nonzero_seq(lambda s: raw_message(1, MsgType.DEVICE_INFO, 9, s, body))
+    assert len(over) == 1025 and len(frame(over)) == 1031
+    b.bad("oversize_by_one", "a 1025-byte message: 1030 COBS bytes before the delimiter, one more than allowed",
+          "oversize", None, frame(over))  # fmt: skip
+    b.bad("oversize_noise_3000", "3000 bytes of noise without a delimiter, then one", "oversize", None,
+          bytes(((k * 37) % 255) + 1 for k in range(3000)) + b"\x00")  # fmt: skip
+    # truncated (only at the end of a stream)
+    b.bad(
+        "truncated_frame",
+        "a frame cut before its delimiter when the stream ends",
+        "truncated",
+        None,
+        frame(status)[:-1],
+    )
+
+
+def build() -> Builder:
+    b = Builder()
+    add_samples(b)
+    add_device_info(b)
+    add_status(b)
+    add_timesync(b)
+    add_command(b)
+    add_ack(b)
+    add_malformed(b)
+    return b
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--check", action="store_true", help="compare with the checked-in files instead of writing")
+    args = ap.parse_args()
+    b = build()
+    outputs = {HERE / k: v.encode() for k, v in b.render().items()}
+    outputs |= {CORPUS / k: v for k, v in b.corpus().items()}
+    if args.check:
+        stale = [p for p, data in outputs.items() if not p.exists() or p.read_bytes() != data]
+        for p in stale:
+            print(f"differs: {p.relative_to(ROOT)}", file=sys.stderr)
+        return 1 if stale else 0
+    for sub in ("uart", "message"):
+        d = CORPUS / sub
+        d.mkdir(parents=True, exist_ok=True)
+        for old in d.iterdir():
+            if old not in outputs:
+                old.unlink()
+    for p, data in outputs.items():
+        p.write_bytes(data)
+    total = sum(len(v) for v in b.files.values())
+    print(f"{total} vectors in {len(b.files)} files, {len(b.corpus())} corpus seeds")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
