@@ -72,6 +72,7 @@ class NodeState:
     pending_dropped: int = 0
     acks: list[Ack] = field(default_factory=list)
     timesync: list[tuple[TimesyncResp, float]] = field(default_factory=list)
+    timesync_count: int = 0
 
     def summary(self) -> dict:
         return {
@@ -84,6 +85,8 @@ class NodeState:
             "mcu_samples_dropped": self.status.samples_dropped if self.status else None,
             "disc_axis": self.info.axis_name if self.info else None,
             "waiting_for_info_dropped": self.pending_dropped,
+            "timesync_exchanges": self.timesync_count,
+            "clock": self.clock.summary(),
         }
 
 
@@ -120,8 +123,23 @@ class NodeTracker:
             elif isinstance(m, Ack):
                 st.acks.append(m)
             elif isinstance(m, TimesyncResp):
-                st.timesync.append((m, t_host))
+                self._timesync(st, m, t_host)
         return [self._decode(self.nodes[n], bs) for n, bs in by_node.items()]
+
+    def _timesync(self, st: NodeState, m: TimesyncResp, t_host: float) -> None:
+        """A two-way exchange (SPEC 5.4): the request bounds the offset from below, the
+        response from above."""
+        st.timesync.append((m, t_host))
+        st.timesync_count += 1
+        if len(st.timesync) > 64:  # the newest few, for inspection
+            del st.timesync[0]
+        if st.info is None or st.last_t0 is None:
+            return  # no tick rate or tick epoch yet to read the timestamps against
+        hz = float(st.info.timestamp_hz)
+        t_rx = st.last_t0 + _signed32(m.t_rx - st.last_t0)
+        t_tx = st.last_t0 + _signed32(m.t_tx - st.last_t0)
+        st.clock.observe_lower(t_rx / hz, m.host_ns * 1e-9)
+        st.clock.observe(t_tx / hz, t_host)
 
     def _count_seq(self, st: NodeState, seq: int) -> None:
         if st.last_seq is not None:

@@ -1,40 +1,76 @@
-"""Mapping each node's clock onto host time.
+"""Mapping each node's clock onto host time: offset and drift, from bounds.
 
-One-way estimate from the SAMPLES stream itself: a message cannot arrive
-before it was sent, so `t_host_rx - t_device` is the clock offset plus a
-non-negative delay, and its lower envelope is the offset. The minimum per
-bin of device time, fitted with a line over the recent bins, gives offset
-and drift (crystal error). Two-way TIMESYNC exchanges (SPEC 5.4) refine this
-where the link is bidirectional.
+With `off = t_host - t_device` at one instant:
+
+* a message the node sent at device time `d` that reached the host at `h`
+  bounds it from above: the delay is not negative, so `off <= h - d`
+  (every SAMPLES batch gives one, and so does a TIMESYNC_RESP);
+* a message the host sent at `h` that reached the node at device time `d`
+  (a TIMESYNC_REQ, SPEC 5.4) bounds it from below: `off >= h - d`.
+
+Per bin of device time the tightest bounds are kept; the bin's offset is the
+middle of [lower, upper] when both exist (the two-way, NTP/PX4-like
+estimate), else the upper bound (one-way: biased late by the smallest delay).
+A line through the recent bins gives offset and drift (crystal error); the
+bins' scatter about it is the residual, and half the bound gap the
+uncertainty. Everything depends only on the messages and their order, so a
+replay maps time exactly as the live run did.
 """
 
 from __future__ import annotations
 
 import math
 from collections import deque
+from dataclasses import dataclass
 
 import numpy as np
+
+
+@dataclass
+class _Bin:
+    t_dev: float  # device time of the tightest upper bound
+    upper: float
+    lower: float = -math.inf
+
+    @property
+    def value(self) -> float:
+        if self.lower > -math.inf and self.lower <= self.upper:
+            return 0.5 * (self.lower + self.upper)
+        return self.upper
 
 
 class ClockMap:
     def __init__(self, bin_s: float = 0.5, bins: int = 40):
         self.bin_s = bin_s
-        self.bins: deque[tuple[float, float]] = deque(maxlen=bins)  # (t_dev, min offset)
-        self._cur_bin: int | None = None
-        self._cur: tuple[float, float] | None = None
+        self.nbins = bins
+        self.bins: deque[_Bin] = deque(maxlen=bins)
+        self._cur_key: int | None = None
+        self._cur: _Bin | None = None
+        self._pending_lower: tuple[int, float] | None = None  # a lower bound for a bin not yet open
         self.offset = float("nan")  # at t_ref
         self.drift = 0.0  # s/s
         self.t_ref = 0.0
+        self.residual = float("nan")  # s, rms scatter of the bins about the line
+        self.uncertainty = float("nan")  # s, mean half-gap between the bounds (two-way bins)
 
     def reset(self) -> None:
-        self.__init__(self.bin_s, self.bins.maxlen or 40)
+        self.__init__(self.bin_s, self.nbins)
 
     @property
     def ready(self) -> bool:
-        return np.isfinite(self.offset)
+        return math.isfinite(self.offset)
+
+    def _bin(self, t_dev: float) -> int:
+        return int(t_dev // self.bin_s)
+
+    def _roll(self, key: int) -> None:
+        if self._cur is not None:
+            self.bins.append(self._cur)
+            self._fit()
+        self._cur_key, self._cur = key, None
 
     def observe(self, t_dev: float, t_host: float) -> None:
-        """A message carrying device time t_dev (s) arrived at host time t_host (s).
+        """Upper bound: a message sent at device time t_dev arrived at host time t_host (s).
 
         Without a host time (a raw byte dump) the first sample maps to 0.
         """
@@ -43,31 +79,59 @@ class ClockMap:
                 self.offset, self.t_ref = -t_dev, t_dev
             return
         off = t_host - t_dev
-        b = int(t_dev // self.bin_s)
-        if self._cur_bin is None or b != self._cur_bin:
-            if self._cur is not None:
-                self.bins.append(self._cur)
-                self._fit()
-            self._cur_bin = b
-            self._cur = (t_dev, off)
-        elif off < self._cur[1]:
-            self._cur = (t_dev, off)
-        if not self.bins:  # until one bin is complete, the running minimum
-            self.t_ref = self._cur[0]
-            self.offset = self._cur[1]
+        key = self._bin(t_dev)
+        if key != self._cur_key:
+            self._roll(key)
+        if self._cur is None:
+            self._cur = _Bin(t_dev, off)
+            if self._pending_lower is not None and self._pending_lower[0] == key:
+                self._cur.lower = self._pending_lower[1]
+            self._pending_lower = None
+        elif off < self._cur.upper:
+            self._cur.t_dev, self._cur.upper = t_dev, off
+        if not self.bins:  # until one bin is complete: the running estimate
+            self.t_ref, self.offset = self._cur.t_dev, self._cur.value
+
+    def observe_lower(self, t_dev: float, t_host: float) -> None:
+        """Lower bound: a message the host sent at t_host arrived at device time t_dev."""
+        if math.isnan(t_host):
+            return
+        off = t_host - t_dev
+        key = self._bin(t_dev)
+        if key == self._cur_key and self._cur is not None:
+            self._cur.lower = max(self._cur.lower, off)
+        elif self._cur_key is None or key > self._cur_key:
+            if self._pending_lower is None or self._pending_lower[0] != key:
+                self._pending_lower = (key, off)
+            else:
+                self._pending_lower = (key, max(off, self._pending_lower[1]))
 
     def _fit(self) -> None:
+        t = np.array([b.t_dev for b in self.bins])
+        v = np.array([b.value for b in self.bins])
+        gaps = [0.5 * (b.upper - b.lower) for b in self.bins if b.lower > -math.inf and b.lower <= b.upper]
+        self.uncertainty = float(np.mean(gaps)) if gaps else float("nan")
         if len(self.bins) < 4:
-            self.t_ref, self.offset = min(self.bins, key=lambda p: p[1])
-            self.drift = 0.0
+            i = int(np.argmin(v))
+            self.t_ref, self.offset, self.drift = float(t[i]), float(v[i]), 0.0
             return
-        t = np.array([p[0] for p in self.bins])
-        o = np.array([p[1] for p in self.bins])
         self.t_ref = float(t[-1])
-        drift, off = np.polyfit(t - self.t_ref, o, 1)
-        # The envelope lies below every bin's minimum: shift the line down onto it.
-        off += float(np.min(o - (off + drift * (t - self.t_ref))))
+        drift, off = np.polyfit(t - self.t_ref, v, 1)
+        resid = v - (off + drift * (t - self.t_ref))
+        self.residual = float(np.sqrt(np.mean(resid**2)))
+        if not gaps:
+            # One-way only: every bin is an upper bound, so the line goes under all of them.
+            off += float(np.min(resid))
         self.drift, self.offset = float(drift), float(off)
 
     def to_host(self, t_dev: np.ndarray) -> np.ndarray:
         return t_dev + self.offset + self.drift * (t_dev - self.t_ref)
+
+    def summary(self) -> dict:
+        return {
+            "offset_s": self.offset,
+            "drift_ppm": self.drift * 1e6,
+            "residual_s": self.residual,
+            "uncertainty_s": self.uncertainty,
+            "two_way": math.isfinite(self.uncertainty),
+        }

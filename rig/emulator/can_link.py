@@ -18,6 +18,7 @@ and counted (`tx_dropped_frames`).
 from __future__ import annotations
 
 import os
+import select
 import socket
 import threading
 import time
@@ -28,7 +29,7 @@ import can
 from ..protocol.can import CanDecoder, segment
 from .rig import EmulatedRig
 
-TICK_S = 0.002
+MAX_WAIT_S = 0.001  # longest sleep: the clock may run faster than real time (tests)
 SLCAN_DLC = {n: i for i, n in enumerate((0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64))}
 SLCAN_LEN = {v: k for k, v in SLCAN_DLC.items()}
 
@@ -67,9 +68,20 @@ class _CanEmulator:
                 if frames:
                     for header, msg in self.rx.feed(frames, now):
                         self.rig.receive(now, header, msg)
-                time.sleep(TICK_S)
+                self._wait(min(max(self.rig.next_event_time() - self.now(), 0.0), MAX_WAIT_S))
         except BaseException as e:  # surfaced to the owner through .error
             self.error = e
+
+    def _wait(self, seconds: float) -> None:
+        """Sleep until the next message is due or the host sends something."""
+        files = self._wait_on()
+        if files:
+            select.select(files, [], [], seconds)
+        else:
+            time.sleep(seconds)
+
+    def _wait_on(self) -> list:
+        return []
 
     def _received_frames(self) -> list[tuple[int, bytes]]:
         raise NotImplementedError
@@ -163,6 +175,9 @@ class SlcanEmulator(_CanEmulator):
         self.open = False
         self._line = bytearray()
         self._out = _QueuedWriter()
+
+    def _wait_on(self) -> list:
+        return [self.master]
 
     def _reply(self, text: str) -> None:
         self._out.push(text.encode() + b"\r")
@@ -264,6 +279,9 @@ class SocketcandEmulator(_CanEmulator):
         self.state = "idle"  # idle -> open -> raw
         self._in = bytearray()
         self._out = _QueuedWriter()
+
+    def _wait_on(self) -> list:
+        return [self.server] + ([self.client] if self.client is not None else [])
 
     def _accept(self) -> None:
         try:

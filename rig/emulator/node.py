@@ -184,6 +184,12 @@ class DiscNode:
             disc_rate=float(self.motor.state(np.array([t]))[1][0]), flags=1 if self.streaming else 0,
         )  # fmt: skip
 
+    def next_batch_time(self) -> float:
+        """True time at which the next full batch goes out."""
+        if self.cfg.sampling == "encoder" and self.motor.rate_now < 1e-3:
+            return math.inf  # a stopped disc triggers no samples
+        return float(self._sample_time(self.k_next + self.cfg.batch_size - 1)[0]) + EMIT_DELAY_S
+
     def _samples_by(self, t: float) -> int:
         """Segment index one past the last sample taken at or before true time t."""
         c = self.cfg

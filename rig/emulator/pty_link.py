@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import errno
 import os
+import select
 import threading
 import time
 import tty
@@ -20,19 +21,23 @@ import tty
 from ..protocol.uart import UartDecoder, frame
 from .rig import EmulatedRig
 
-TICK_S = 0.002
+TICK_S = 0.0005  # while bytes wait for room in the pty
+MAX_WAIT_S = 0.001  # longest sleep: the clock may run faster than real time (tests)
 TX_QUEUE_BYTES = 256 * 1024
 
 
 class PtyEmulator:
-    def __init__(self, rig: EmulatedRig, clock=time.monotonic, t0: float | None = None):
+    def __init__(self, rig: EmulatedRig, clock=time.monotonic, t0: float | None = None,
+                 link: str | None = None):
+        """`link`: also make this path a symlink to the pty, kept across unplug/replug,
+        as a USB-serial adapter keeps its /dev/serial/by-id name."""
         self.rig = rig
         self.clock = clock
         self.t0 = clock() if t0 is None else t0
-        self.master, self._slave = os.openpty()
-        tty.setraw(self._slave)  # no echo, no line discipline before the client opens it
-        os.set_blocking(self.master, False)
-        self.path = os.ttyname(self._slave)
+        self.link = link
+        self._lock = threading.Lock()
+        self.plugged = False
+        self._plug()
         self.rx = UartDecoder()
         self.tx_dropped_bytes = 0
         self.bytes_written = 0
@@ -43,6 +48,34 @@ class PtyEmulator:
 
     def now(self) -> float:
         return self.clock() - self.t0
+
+    def _plug(self) -> None:
+        self.master, self._slave = os.openpty()
+        tty.setraw(self._slave)  # no echo, no line discipline before the client opens it
+        os.set_blocking(self.master, False)
+        self.path = os.ttyname(self._slave)
+        if self.link is not None:
+            tmp = f"{self.link}.tmp"
+            if os.path.lexists(tmp):
+                os.unlink(tmp)
+            os.symlink(self.path, tmp)
+            os.replace(tmp, self.link)
+        self.plugged = True
+
+    def unplug(self) -> None:
+        """The adapter goes away: the pty closes under the host; the nodes run on, unheard."""
+        with self._lock:
+            self.plugged = False
+            for fd in (self.master, self._slave):
+                try:
+                    os.close(fd)
+                except OSError:
+                    pass
+            self._queue.clear()
+
+    def replug(self) -> None:
+        with self._lock:
+            self._plug()
 
     def start(self) -> PtyEmulator:
         os.write(self.master, b"\x00")  # flush whatever a receiver half-holds
@@ -79,12 +112,29 @@ class PtyEmulator:
     def _run(self) -> None:
         try:
             while not self._stop.is_set():
-                now = self.now()
-                # Everything up to now first, then the commands that arrived: a reply
-                # must not overtake (in seq order) what the node had already sent.
-                self._write(b"".join(frame(em.message) for em in self.rig.advance(now)))
-                self._read_commands(now)
-                time.sleep(TICK_S)
+                with self._lock:
+                    if not self.plugged:
+                        self.rig.advance(self.now())  # what the nodes send now is lost
+                        fds, wait = [], TICK_S
+                    else:
+                        now = self.now()
+                        # Everything up to now first, then the commands that arrived: a
+                        # reply must not overtake (in seq order) what was already sent.
+                        self._write(b"".join(frame(em.message) for em in self.rig.advance(now)))
+                        self._read_commands(now)
+                        # Sleep until the next message is due or a command arrives, as an
+                        # interrupt-driven node would send and timestamp them.
+                        wait = min(max(self.rig.next_event_time() - self.now(), 0.0), MAX_WAIT_S)
+                        if self._queue:
+                            wait = min(wait, TICK_S)
+                        fds = [self.master]
+                if fds:
+                    try:
+                        select.select(fds, [], [], wait)
+                    except (OSError, ValueError):  # unplugged meanwhile
+                        pass
+                else:
+                    time.sleep(wait)
         except BaseException as e:  # surfaced to the owner through .error
             self.error = e
 
@@ -95,11 +145,10 @@ class PtyEmulator:
 
     def close(self) -> None:
         self.stop()
-        for fd in (self.master, self._slave):
-            try:
-                os.close(fd)
-            except OSError:
-                pass
+        if self.plugged:
+            self.unplug()
+        if self.link is not None and os.path.islink(self.link):
+            os.unlink(self.link)
 
     def __enter__(self) -> PtyEmulator:
         return self.start()

@@ -45,6 +45,12 @@ class EmulatedRig:
         self.t = t_until
         return [Emission(t, n, m) for t, n, m in sorted(out, key=lambda e: e[0])]  # stable: per-node order kept
 
+    def next_event_time(self) -> float:
+        """True time of the next message any node will emit (for event-driven links)."""
+        times = [min(n.next_batch_time(), n.next_status, n.next_info) for n in self.nodes]
+        times += [r[0] for r in self._replies]
+        return min(times) if times else self.t + 0.01
+
     def receive(self, t: float, header: Header, msg: Message) -> None:
         """A decoded message from the host arrives at every node at true time t."""
         if not isinstance(msg, Command | TimesyncReq):
