@@ -29,7 +29,8 @@ from .protocol.messages import (
 from .timesync import ClockMap
 
 TWO_PI = 2.0 * math.pi
-MAX_PENDING_BATCHES = 4096  # batches held while a node's DEVICE_INFO is still missing
+MAX_PENDING_BATCHES = 4096
+MAX_SLEW = 1e-4  # s/s: how fast a change of the clock map enters the sample times (100 ppm)  # batches held while a node's DEVICE_INFO is still missing
 
 
 def _signed32(x: int) -> int:
@@ -73,6 +74,7 @@ class NodeState:
     acks: list[Ack] = field(default_factory=list)
     timesync: list[tuple[TimesyncResp, float]] = field(default_factory=list)
     timesync_count: int = 0
+    slew_from: tuple[float, float, int] | None = None  # (t_dev, mapped host time, segment) of the last sample
 
     def summary(self) -> dict:
         return {
@@ -181,7 +183,7 @@ class NodeTracker:
         st.flagged += int(bad.sum())
         return NodeSamples(
             node=st.node,
-            t=st.clock.to_host(t_dev),
+            t=self._slewed(st, t_dev),
             t_dev=t_dev,
             index=d.index,
             angle=d.angle.astype(np.float64) * (TWO_PI / ANGLE_COUNTS),
@@ -189,6 +191,28 @@ class NodeTracker:
             bad=bad,
             segment=st.segment,
         )
+
+    @staticmethod
+    def _slewed(st: NodeState, t_dev: np.ndarray) -> np.ndarray:
+        """Host times of new samples: the clock map, entered gradually.
+
+        The map is refitted as bounds arrive, and its offset can move by a fraction
+        of a millisecond. Applied at once, that would put a step into the sample
+        times (a false gap, a false rate); like NTP, the difference is slewed out
+        at MAX_SLEW instead, so host time stays continuous and monotonic.
+        """
+        target = st.clock.to_host(t_dev)
+        if len(t_dev) == 0:
+            return target
+        if st.slew_from is not None and st.slew_from[2] == st.segment:
+            t_prev, h_prev, _ = st.slew_from
+            e0 = h_prev - float(st.clock.to_host(np.array([t_prev]))[0])
+            left = np.maximum(abs(e0) - MAX_SLEW * (t_dev - t_prev), 0.0)
+            out = target + math.copysign(1.0, e0) * left
+        else:
+            out = target
+        st.slew_from = (float(t_dev[-1]), float(out[-1]), st.segment)
+        return out
 
     def summary(self) -> dict:
         return {str(n): s.summary() for n, s in sorted(self.nodes.items())}

@@ -84,6 +84,7 @@ class DiscNode:
         self.next_info = 0.0
         self.fixed_axis = (0, 1, 2)[(cfg.node - 1) % 3]
         self._reply_t = 0.0
+        self.replies: list[tuple[float, Message]] = []  # (emission time, message), not yet sent
 
     # ------------------------------------------------------------ clocks and angle
 
@@ -184,6 +185,9 @@ class DiscNode:
             disc_rate=float(self.motor.state(np.array([t]))[1][0]), flags=1 if self.streaming else 0,
         )  # fmt: skip
 
+    def next_emission_time(self) -> float:
+        return min([self.next_batch_time(), self.next_status, self.next_info] + [r[0] for r in self.replies])
+
     def next_batch_time(self) -> float:
         """True time at which the next full batch goes out."""
         if self.cfg.sampling == "encoder" and self.motor.rate_now < 1e-3:
@@ -232,17 +236,19 @@ class DiscNode:
                 t_s = self.next_status  # built when sent, so its counters are the sent ones
                 events.append((t_s, 0, lambda t_s=t_s: self.status(t_s)))
                 self.next_status += self.rig.status_period_s
+        due = [r for r in self.replies if r[0] <= t_until]
+        self.replies = [r for r in self.replies if r[0] > t_until]
+        events.extend((te, 0, m) for te, m in due)
         events.sort(key=lambda e: (e[0], e[1]))
         return [(te, self._msg(m() if callable(m) else m)) for te, _, m in events]
 
     # ------------------------------------------------------------ commands
 
-    def handle(self, t: float, cmd: Command | TimesyncReq, cmd_seq: int) -> list[tuple[float, bytes]]:
-        """React to a message from the host arriving at true time t."""
+    def handle(self, t: float, cmd: Command | TimesyncReq, cmd_seq: int) -> None:
+        """React to a message from the host arriving at true time t; the replies go out
+        with the node's other messages (`advance`), numbered in the order they leave."""
         if cmd.node not in (self.cfg.node, BROADCAST_NODE):
-            return []
-        # Replies leave one after another, after any reply still queued: emission
-        # order is seq order.
+            return
         t_rx = t
         t = max(t, self._reply_t)
         if isinstance(cmd, TimesyncReq):
@@ -252,9 +258,9 @@ class DiscNode:
             extra: list[Message] = []
             result = self._apply(t_rx, cmd, extra)
             msgs = [Ack(self.cfg.node, cmd.opcode, cmd_seq, result), *extra]
-        out = [(t + REPLY_STEP_S * (i + 1), self._msg(m)) for i, m in enumerate(msgs)]
+        out = [(t + REPLY_STEP_S * (i + 1), m) for i, m in enumerate(msgs)]
         self._reply_t = out[-1][0]
-        return out
+        self.replies.extend(out)
 
     def _apply(self, t: float, cmd: Command, extra: list) -> int:
         op = cmd.opcode

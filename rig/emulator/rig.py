@@ -32,32 +32,25 @@ class EmulatedRig:
             for d, s in zip(cfg.discs, seqs, strict=True)
         ]
         self.t = 0.0
-        self._replies: list[tuple[float, int, bytes]] = []
 
     def advance(self, t_until: float) -> list[Emission]:
         """All messages emitted in (self.t, t_until], in order of emission time."""
         out: list[tuple[float, int, bytes]] = []
         for node in self.nodes:
             out.extend((t, node.cfg.node, m) for t, m in node.advance(t_until))
-        keep = [r for r in self._replies if r[0] > t_until]
-        out.extend(r for r in self._replies if r[0] <= t_until)
-        self._replies = keep
         self.t = t_until
         return [Emission(t, n, m) for t, n, m in sorted(out, key=lambda e: e[0])]  # stable: per-node order kept
 
     def next_event_time(self) -> float:
         """True time of the next message any node will emit (for event-driven links)."""
-        times = [min(n.next_batch_time(), n.next_status, n.next_info) for n in self.nodes]
-        times += [r[0] for r in self._replies]
-        return min(times) if times else self.t + 0.01
+        return min(n.next_emission_time() for n in self.nodes)
 
     def receive(self, t: float, header: Header, msg: Message) -> None:
         """A decoded message from the host arrives at every node at true time t."""
         if not isinstance(msg, Command | TimesyncReq):
             return
         for node in self.nodes:
-            for t_r, m in node.handle(t, msg, header.seq):
-                self._replies.append((t_r, node.cfg.node, m))
+            node.handle(t, msg, header.seq)
 
     def truth_table(self) -> TruthTable:
         """Truth of every node, merged in time order (the truth CSV's rows)."""

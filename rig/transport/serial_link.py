@@ -29,7 +29,7 @@ class SerialLink:
         try:
             waiting = self.port.in_waiting
             return self.port.read(max(1, min(waiting, 1 << 16)))
-        except serial.SerialException as e:
+        except (serial.SerialException, OSError) as e:  # a vanished port raises either
             raise SerialLinkError(f"serial port {self.port_name!r} failed: {e}") from e
 
     def send_message(self, message: bytes) -> None:
@@ -38,7 +38,7 @@ class SerialLink:
     def write(self, data: bytes) -> None:
         try:
             self.port.write(data)
-        except serial.SerialException as e:
+        except (serial.SerialException, OSError) as e:  # a vanished port raises either
             raise SerialLinkError(f"serial port {self.port_name!r} failed: {e}") from e
 
     def close(self) -> None:

@@ -1,0 +1,289 @@
+"""Benchmarks: host throughput against every link's capacity, latency, memory.
+
+    make bench                    # or: .venv/bin/python tests/bench/run.py [--soak SECONDS]
+
+Writes tests/bench/results.json and prints a Markdown table for the README.
+Benchmarks report, they never assert: the machines are shared and noisy, so
+every throughput is also given as a ratio to what a link can carry, measured
+in the same run.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+sys.path.insert(0, str(HERE.parents[1]))
+
+from rig.emulator.config import default_rig  # noqa: E402
+from rig.emulator.motion import Static  # noqa: E402
+from rig.emulator.rig import EmulatedRig, UartTiming  # noqa: E402
+from rig.estimator.online import OnlineEstimator  # noqa: E402
+from rig.nodes import NodeTracker  # noqa: E402
+from rig.pipeline import Pipeline  # noqa: E402
+from rig.protocol import budget  # noqa: E402
+from rig.protocol.can import CanDecoder, segment  # noqa: E402
+from rig.protocol.uart import UartDecoder, frame  # noqa: E402
+
+
+def best_of(fn, repeat: int = 3) -> float:
+    """Shortest wall time of `repeat` runs: the least disturbed by other load."""
+    times = []
+    for _ in range(repeat):
+        t = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t)
+    return min(times)
+
+
+def make_stream(seconds: float, seed: int = 1):
+    rig = EmulatedRig(default_rig(), Static(10.0, -5.0), seed=seed)
+    timing = UartTiming(rig.cfg.baud)
+    msgs, wire, arrivals = [], [], []
+    t = 0.0
+    while t < seconds:
+        t = min(t + 0.25, seconds)
+        for em in rig.advance(t):
+            w = frame(em.message)
+            msgs.append(em.message)
+            wire.append(w)
+            arrivals.append(timing.arrival(em.t_emit, len(w)))
+    return msgs, wire, np.array(arrivals)
+
+
+def chunked(wire: list[bytes], arrivals: np.ndarray, chunk_s: float = 0.01):
+    """The stream as a host reads it: everything that arrived in each 10 ms."""
+    keys = np.floor(arrivals / chunk_s).astype(np.int64)
+    out, start = [], 0
+    for i in range(1, len(keys) + 1):
+        if i == len(keys) or keys[i] != keys[start]:
+            out.append((b"".join(wire[start:i]), float(arrivals[i - 1])))
+            start = i
+    return out
+
+
+def rss_mb() -> float:
+    with open("/proc/self/status") as fh:
+        for line in fh:
+            if line.startswith("VmRSS:"):
+                return int(line.split()[1]) / 1024
+    return math.nan
+
+
+def bench_throughput(seconds: float) -> dict:
+    msgs, wire, arrivals = make_stream(seconds)
+    chunks = chunked(wire, arrivals)
+    samples = 3 * 4000 * seconds
+    res: dict = {}
+
+    def decode_uart():
+        dec, tr = UartDecoder(), NodeTracker()
+        for data, t in chunks:
+            tr.ingest(dec.feed(data, t), t)
+
+    res["decode_uart"] = samples / best_of(decode_uart)
+    bulk = chunked(wire, arrivals, chunk_s=1.0)  # a replay reads big blocks
+
+    def decode_uart_bulk():
+        dec, tr = UartDecoder(), NodeTracker()
+        for data, t in bulk:
+            tr.ingest(dec.feed(data, t), t)
+
+    res["decode_uart_bulk"] = samples / best_of(decode_uart_bulk)
+
+    for fd, key in ((False, "decode_can20"), (True, "decode_canfd")):
+        frames = [(f, t) for m, t in zip(msgs, arrivals, strict=True) for f in segment(m, fd)]
+
+        def decode_can(frames=frames):
+            dec, tr = CanDecoder(), NodeTracker()
+            for (can_id, data), t in frames:
+                got = dec.feed_frame(can_id, data, t)
+                if got is not None:
+                    tr.ingest([got], t)
+
+        res[key] = samples / best_of(decode_can)
+
+    # Estimator alone, on decoded samples, block by block as live.
+    dec, tr = UartDecoder(), NodeTracker()
+    blocks = [(tr.ingest(dec.feed(data, t), t), t) for data, t in chunks]
+    infos = {n: s.info for n, s in tr.nodes.items()}
+
+    def estimate():
+        est = OnlineEstimator()
+        for nss, _ in blocks:
+            for ns in nss:
+                est.add(ns, infos[ns.node])
+            est.update(10)
+
+    res["estimator"] = samples / best_of(estimate)
+
+    def estimate_bulk():
+        est = OnlineEstimator()
+        for nss, _ in blocks:
+            for ns in nss:
+                est.add(ns, infos[ns.node])
+            est.update(200)  # a replay computes a second of output at a time
+        est.update(1)
+
+    res["estimator_bulk"] = samples / best_of(estimate_bulk)
+
+    from rig.viz import RerunSink
+
+    def rerun_logging():
+        with tempfile.TemporaryDirectory() as d:
+            sink = RerunSink(save=Path(d) / "b.rrd")
+            est = OnlineEstimator()
+            outs = []
+            for nss, _ in blocks:
+                for ns in nss:
+                    est.add(ns, infos[ns.node])
+                outs.append(est.update(10))
+            t = time.perf_counter()
+            for (nss, _), e in zip(blocks, outs, strict=True):
+                for ns in nss:
+                    sink.samples(infos[ns.node].axis_name, ns)
+                sink.estimates(e)
+            sink.close()
+            return time.perf_counter() - t
+
+    res["rerun_logging"] = samples / min(rerun_logging() for _ in range(2))
+
+    def whole(with_rerun: bool):
+        with tempfile.TemporaryDirectory() as d:
+            sink = RerunSink(save=Path(d) / "p.rrd") if with_rerun else None
+            p = Pipeline(rerun=sink)
+            for data, t in chunks:
+                p.feed_uart(data, t)
+            p.finish()
+
+    res["pipeline_no_rerun"] = samples / best_of(lambda: whole(False))
+    res["pipeline_with_rerun"] = samples / best_of(lambda: whole(True), 2)
+    return res
+
+
+def link_capacities() -> dict:
+    out = {}
+    for link in budget.LINKS:
+        if "no stuffing" in link.name:
+            continue
+        f = budget.figures(link)
+        out[link.name] = {"max_samples_per_s": f.max_samples_per_s, "payload_bit_fraction": f.payload_bit_fraction,
+                          "load_3x4kHz": f.load}  # fmt: skip
+    return out
+
+
+def bench_latency(seconds: float) -> dict:
+    """Over a real pty, live: from a row's time to the moment its estimate exists."""
+    from rig.emulator.pty_link import PtyEmulator
+    from rig.host import Session
+    from rig.transport.serial_link import SerialLink
+
+    rig = EmulatedRig(default_rig(), Static(), seed=2)
+    emu = PtyEmulator(rig).start()
+    pipeline = Pipeline(min_rows=1)
+    session = Session(SerialLink(emu.path), pipeline, t0=emu.t0, status_line=False)
+    lat: list[np.ndarray] = []
+    update = pipeline.estimator.update
+
+    def timed_update(min_rows=1):
+        e = update(min_rows)
+        if len(e):
+            lat.append(session.now() - e.t)
+        return e
+
+    pipeline.estimator.update = timed_update
+    session.start_streaming()
+    session.run(seconds)
+    emu.close()
+    lat_all = np.concatenate(lat) if lat else np.zeros(0)
+    half = math.pi * pipeline.estimator.turns / 100.0  # the window's half-length at 100 rad/s
+    return {"p50_s": float(np.percentile(lat_all, 50)), "p99_s": float(np.percentile(lat_all, 99)),
+            "window_half_s": half, "p50_beyond_window_s": float(np.percentile(lat_all, 50) - half),
+            "p99_beyond_window_s": float(np.percentile(lat_all, 99) - half), "rows": int(len(lat_all))}  # fmt: skip
+
+
+def bench_memory(seconds: float) -> dict:
+    """A full-rate session (three discs at 4 kHz) through the whole pipeline into a
+    rerun file, as fast as the host goes: RSS over time."""
+    rig = EmulatedRig(default_rig(), Static(), seed=3)
+    timing = UartTiming(rig.cfg.baud)
+    with tempfile.TemporaryDirectory() as d:
+        from rig.viz import RerunSink
+
+        p = Pipeline(rerun=RerunSink(save=Path(d) / "m.rrd"), keep_estimates=False)
+        rss, t = [], 0.0
+        while t < seconds:
+            t += 0.5
+            for em in rig.advance(t):
+                w = frame(em.message)
+                p.feed_uart(w, timing.arrival(em.t_emit, len(w)))
+            if int(t * 2) % 20 == 0:
+                rss.append((t, rss_mb()))
+        p.finish()
+    return {"session_s": seconds, "rss_mb_start": rss[0][1], "rss_mb_end": rss[-1][1],
+            "rss_mb_max": max(r for _, r in rss), "samples": p.summary()["samples"]}  # fmt: skip
+
+
+def markdown(r: dict) -> str:
+    caps = r["links"]
+    names = list(caps)
+    lines = ["| stage | samples/s (one core) | " + " | ".join(f"× {n}" for n in names) + " |",
+             "|---|---|" + "---|" * len(names)]  # fmt: skip
+    for key, label in (("decode_uart", "decode (UART framing), 10 ms reads"),
+                       ("decode_uart_bulk", "decode (UART framing), 1 s blocks"),
+                       ("decode_can20", "decode (CAN 2.0 frames)"),
+                       ("decode_canfd", "decode (CAN FD frames)"), ("estimator", "demodulation + fusion, 50 ms blocks"),
+                       ("estimator_bulk", "demodulation + fusion, 1 s blocks"),
+                       ("rerun_logging", "rerun logging"), ("pipeline_no_rerun", "whole pipeline, no rerun"),
+                       ("pipeline_with_rerun", "whole pipeline with rerun")):  # fmt: skip
+        v = r["throughput"][key]
+        lines.append(f"| {label} | {v / 1e6:.2f} M | "
+                     + " | ".join(f"{v / caps[n]['max_samples_per_s']:.0f}×" for n in names) + " |")  # fmt: skip
+    lines.append("")
+    lines.append("| link | most samples/s it carries | sample payload share of wire bits | load at 3 × 4 kHz |")
+    lines.append("|---|---|---|---|")
+    for n, c in caps.items():
+        lines.append(f"| {n} | {c['max_samples_per_s']:.0f} | {100 * c['payload_bit_fraction']:.1f} % "
+                     f"| {100 * c['load_3x4kHz']:.0f} % |")  # fmt: skip
+    lat = r["latency"]
+    lines.append("")
+    lines.append(f"Latency over a pty, live ({lat['rows']} rows): p50 {1e3 * lat['p50_s']:.1f} ms, "
+                 f"p99 {1e3 * lat['p99_s']:.1f} ms, of which the window's own half-length is "
+                 f"{1e3 * lat['window_half_s']:.1f} ms: beyond it p50 {1e3 * lat['p50_beyond_window_s']:.1f} ms, "
+                 f"p99 {1e3 * lat['p99_beyond_window_s']:.1f} ms.")  # fmt: skip
+    m = r["memory"]
+    lines.append(f"Memory over a {m['session_s']:.0f} s full-rate session ({m['samples']} samples, into rerun): "
+                 f"RSS {m['rss_mb_start']:.0f} MB at the start, {m['rss_mb_end']:.0f} MB at the end, "
+                 f"{m['rss_mb_max']:.0f} MB at most.")  # fmt: skip
+    return "\n".join(lines)
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--seconds", type=float, default=10.0, help="emulated seconds for throughput")
+    ap.add_argument("--latency", type=float, default=8.0, help="seconds of live pty session")
+    ap.add_argument("--soak", type=float, default=120.0, help="emulated seconds for the memory run (600: 10 min)")
+    args = ap.parse_args()
+    r = {"machine": {"python": platform.python_version(), "cpu": platform.processor() or platform.machine(),
+                     "cores": os.cpu_count()},  # fmt: skip
+         "links": link_capacities(), "throughput": bench_throughput(args.seconds),
+         "latency": bench_latency(args.latency), "memory": bench_memory(args.soak)}
+    (HERE / "results.json").write_text(json.dumps(r, indent=2) + "\n")
+    table = markdown(r)
+    (HERE / "results.md").write_text(table + "\n")
+    print(table)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
