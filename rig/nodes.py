@@ -29,8 +29,8 @@ from .protocol.messages import (
 from .timesync import ClockMap
 
 TWO_PI = 2.0 * math.pi
-MAX_PENDING_BATCHES = 4096
-MAX_SLEW = 1e-4  # s/s: how fast a change of the clock map enters the sample times (100 ppm)  # batches held while a node's DEVICE_INFO is still missing
+MAX_PENDING_BATCHES = 4096  # batches held while a node's DEVICE_INFO is still missing
+MAX_SLEW = 1e-4  # s/s: how fast a change of the clock map enters the sample times (100 ppm)
 
 
 def _signed32(x: int) -> int:
