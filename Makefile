@@ -6,7 +6,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 DEMO_SECONDS ?= 20
 
-.PHONY: demo test lint bench clean venv firmware-test vectors
+.PHONY: demo test lint bench clean venv firmware firmware-test vectors
 
 venv: $(STAMP)
 
@@ -30,11 +30,27 @@ demo: $(STAMP)
 test: $(STAMP)
 	@scripts/system-deps test
 	$(BIN)/ruff check rig tests
+	$(MAKE) --no-print-directory firmware
 	$(BIN)/python -m pytest -q
 	$(MAKE) --no-print-directory firmware-test
 
-# The C core's host tests (CMocka, ASan+UBSan) and, where clang has libFuzzer, ~10 s of fuzzing.
+# Every firmware port: host (unit tests, SIL node), QEMU mps2-an385, STM32G431; each cross image's
+# size is checked against its budget at link time (firmware/README.md), and printed here.
 FW_BUILD := firmware/build/host
+FW_CROSS := -DCMAKE_TOOLCHAIN_FILE=$(CURDIR)/firmware/cmake/arm-none-eabi.cmake
+FW_IMAGES := firmware/build/qemu/ports/qemu/rig_qemu.elf firmware/build/stm32g431/ports/stm32g431/rig_stm32g431.elf
+firmware:
+	cmake -S firmware -B $(FW_BUILD) -DCMAKE_BUILD_TYPE=Debug
+	cmake --build $(FW_BUILD) -j
+	cmake -S firmware -B firmware/build/qemu $(FW_CROSS) -DRIG_PORT=qemu
+	cmake --build firmware/build/qemu -j
+	cmake -S firmware -B firmware/build/stm32g431 $(FW_CROSS) -DRIG_PORT=stm32g431
+	cmake --build firmware/build/stm32g431 -j
+	@echo "firmware sizes (flash = text + data, RAM = data + bss incl. stack):"
+	@arm-none-eabi-size $(FW_IMAGES)
+
+# The C core's host tests (CMocka, ASan+UBSan: ring, node, CAN vs Python, drivers vs their
+# emulated peers) and, where clang has libFuzzer, ~15 s of fuzzing.
 firmware-test:
 	cmake -S firmware -B $(FW_BUILD) -DCMAKE_BUILD_TYPE=Debug
 	cmake --build $(FW_BUILD) -j
@@ -48,8 +64,9 @@ lint: $(STAMP)
 	$(BIN)/ruff check rig tests
 	$(BIN)/ruff format --check rig tests
 
+# Benchmarks report (tests/bench/results.json, results.md), they never assert timings.
 bench: $(STAMP)
-	$(BIN)/python -m pytest -q tests/bench -p no:cacheprovider -s
+	OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 $(BIN)/python tests/bench/run.py
 
 clean:
 	rm -rf $(VENV) demo.rrd demo.rigcap .pytest_cache

@@ -2,6 +2,10 @@
 add_library(rig_core STATIC
   rig_protocol.c
   rig_cobs.c
+  rig_ring.c
+  rig_can.c
+  rig_link.c
+  rig_node.c
 )
 target_include_directories(rig_core PUBLIC ${CMAKE_CURRENT_SOURCE_DIR})
 target_link_libraries(rig_core PRIVATE rig_warnings)

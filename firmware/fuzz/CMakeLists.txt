@@ -20,16 +20,18 @@ endif()
 message(STATUS "rig fuzz: libFuzzer targets with ${RIG_CLANG}")
 
 set(_core ${PROJECT_SOURCE_DIR}/core)
-set(_core_src ${_core}/rig_protocol.c ${_core}/rig_cobs.c ${_core}/rig_protocol.h ${_core}/rig_cobs.h)
+file(GLOB _core_c ${_core}/*.c)
+file(GLOB _core_h ${_core}/*.h)
+set(_core_src ${_core_c} ${_core_h})
 set(_flags -std=c11 -Wall -Wextra -Werror -pedantic -g -O1
     -fsanitize=fuzzer,address,undefined -fno-sanitize-recover=all -fno-omit-frame-pointer)
 
-foreach(target uart message)
+foreach(target uart message can)
   set(_src ${CMAKE_CURRENT_SOURCE_DIR}/fuzz_${target}.c)
   set(_bin ${CMAKE_CURRENT_BINARY_DIR}/fuzz_${target})
   add_custom_command(
     OUTPUT ${_bin}
-    COMMAND ${RIG_CLANG} ${_flags} -I${_core} ${_src} ${_core}/rig_protocol.c ${_core}/rig_cobs.c -o ${_bin}
+    COMMAND ${RIG_CLANG} ${_flags} -I${_core} ${_src} ${_core_c} -o ${_bin}
     DEPENDS ${_src} ${_core_src}
     COMMENT "libFuzzer target fuzz_${target}"
     VERBATIM)

@@ -1,0 +1,81 @@
+#include "rig_link.h"
+
+#include "rig_can.h"
+
+static bool uart_send(void *ctx, const uint8_t *msg, size_t len)
+{
+    rig_uart_link_t *l = ctx;
+    size_t n = rig_uart_frame(msg, len, l->scratch, sizeof l->scratch);
+    if (n == 0u || !rig_txq_put(&l->txq, l->scratch, n)) {
+        l->frames_refused++;
+        return false;
+    }
+    return true;
+}
+
+void rig_uart_link_init(rig_uart_link_t *l, rig_uart_t uart)
+{
+    rig_txq_init(&l->txq);
+    l->uart = uart;
+    l->frames_refused = 0;
+}
+
+rig_link_t rig_uart_link(rig_uart_link_t *l)
+{
+    rig_link_t link = {uart_send, l};
+    return link;
+}
+
+size_t rig_uart_link_drain(rig_uart_link_t *l)
+{
+    size_t moved = 0;
+    for (;;) {
+        const uint8_t *p;
+        size_t n = rig_txq_peek(&l->txq, &p);
+        if (n == 0u) {
+            break;
+        }
+        size_t k = l->uart.write(l->uart.ctx, p, n);
+        rig_txq_consume(&l->txq, k);
+        moved += k;
+        if (k < n) {
+            break;
+        }
+    }
+    return moved;
+}
+
+static bool can_send(void *ctx, const uint8_t *msg, size_t len)
+{
+    rig_can_link_t *l = ctx;
+    uint32_t id = rig_can_id(msg[1], msg[2]);
+    if (id == RIG_CAN_ID_INVALID) {
+        l->frames_refused++;
+        return false;
+    }
+    size_t count = rig_can_frame_count(len, l->fd);
+    uint8_t frame[RIG_CAN_FD];
+    for (size_t i = 0; i < count; i++) {
+        size_t n = rig_can_frame(msg, len, l->fd, i, frame);
+        if (n == 0u || !l->can.send(l->can.ctx, id, frame, (uint8_t)n)) {
+            l->frames_refused++;
+            return false; /* the rest of the message is not sent */
+        }
+        l->frames_sent++;
+    }
+    return true;
+}
+
+void rig_can_link_init(rig_can_link_t *l, rig_can_t can, bool fd)
+{
+    l->can = can;
+    l->fd = fd;
+    l->frames_sent = 0;
+    l->frames_refused = 0;
+}
+
+rig_link_t rig_can_link(rig_can_link_t *l)
+{
+    rig_link_t link = {can_send, l};
+    return link;
+}

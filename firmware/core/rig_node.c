@@ -1,0 +1,407 @@
+#include "rig_node.h"
+
+#include <math.h>
+#include <string.h>
+
+#define TWO_PI_F 6.28318530717958647692f
+#define SPAN_LIMIT 0x80000000u /* a batch's span stays <= 2^31 ticks (SPEC 5.1) */
+#define STALL_RAD_S 1.0f
+
+uint16_t rig_wire_angle(uint16_t count, uint8_t bits, bool at_edge)
+{
+    if (bits >= 16u) {
+        return count;
+    }
+    uint16_t c = (uint16_t)(count & ((1u << bits) - 1u));
+    uint16_t w = (uint16_t)(c << (16u - bits));
+    return at_edge ? w : (uint16_t)(w + (1u << (15u - bits)));
+}
+
+void rig_node_config_defaults(rig_node_config_t *cfg, uint8_t node_id)
+{
+    memset(cfg, 0, sizeof *cfg);
+    cfg->node_id = node_id;
+    cfg->info.fw_major = 0;
+    cfg->info.fw_minor = 1;
+    cfg->info.fw_patch = 0;
+    cfg->info.sensor_part = 1;
+    cfg->info.encoder_bits = 14;
+    cfg->info.batch_size = 32;
+    cfg->info.odr_hz = 4000.0f;
+    cfg->info.scale = 9.80665f / 256000.0f; /* ADXL355 at +-2 g */
+    cfg->info.range = 2.0f * 9.80665f;
+    cfg->info.disc_axis = 2;
+    cfg->status_period_ms = 1000;
+    cfg->info_period_ms = 5000;
+    cfg->max_speed_rad_s = 3000.0f;
+}
+
+bool rig_node_init(rig_node_t *n, const rig_node_config_t *cfg, rig_sensor_t sensor, rig_node_ops_t ops,
+                   rig_link_t link, rig_clock_t clock)
+{
+    if (cfg->node_id < 1u || cfg->node_id > 127u || cfg->info.batch_size < 1u ||
+        cfg->info.batch_size > RIG_NODE_MAX_BATCH || cfg->info.encoder_bits < 1u || cfg->info.encoder_bits > 16u ||
+        sensor.latch_angle == NULL || sensor.read_accel == NULL || link.send == NULL || clock.now == NULL ||
+        clock.hz < 1000u) {
+        return false;
+    }
+    memset(n, 0, sizeof *n);
+    n->cfg = *cfg;
+    n->cfg.info.timestamp_hz = clock.hz;
+    n->sensor = sensor;
+    n->ops = ops;
+    n->link = link;
+    n->clock = clock;
+    rig_ring_init(&n->ring);
+    atomic_init(&n->streaming, cfg->autostart);
+    atomic_init(&n->sensor_faults, 0u);
+    atomic_init(&n->encoder_faults, 0u);
+    rig_uart_decoder_init(&n->uart_rx);
+    rig_can_rx_init(&n->can_rx, cfg->node_id);
+    n->last_now = clock.now(clock.ctx);
+    return true; /* DEVICE_INFO and STATUS go out at the first poll (next_info = next_status = 0) */
+}
+
+/* ------------------------------------------------------------------ sample path (interrupt) */
+
+void rig_node_data_ready(rig_node_t *n, uint32_t t_capture)
+{
+    uint16_t count = 0;
+    bool enc_err = false, sat = false;
+    int32_t raw = 0;
+    bool enc_ok = n->sensor.latch_angle(n->sensor.ctx, &count, &enc_err);
+    bool acc_ok = n->sensor.read_accel(n->sensor.ctx, &raw, &sat);
+    if (!atomic_load_explicit(&n->streaming, memory_order_relaxed)) {
+        return; /* the part free-runs; only samples taken while streaming are counted */
+    }
+    uint32_t index = n->next_index++;
+    if (!enc_ok || enc_err) {
+        atomic_store_explicit(&n->encoder_faults,
+                              atomic_load_explicit(&n->encoder_faults, memory_order_relaxed) + 1u,
+                              memory_order_relaxed);
+    }
+    if (!acc_ok) {
+        atomic_store_explicit(&n->sensor_faults, atomic_load_explicit(&n->sensor_faults, memory_order_relaxed) + 1u,
+                              memory_order_relaxed);
+        return; /* lost: the index gap shows it */
+    }
+    if (raw > RIG_ACCEL_MAX) {
+        raw = RIG_ACCEL_MAX;
+        sat = true;
+    } else if (raw < RIG_ACCEL_MIN) {
+        raw = RIG_ACCEL_MIN;
+        sat = true;
+    }
+    rig_sample_entry_t e;
+    e.index = index;
+    e.t = t_capture;
+    e.raw = raw;
+    e.angle = enc_ok ? rig_wire_angle(count, n->cfg.info.encoder_bits, n->cfg.encoder_synchronous) : 0u;
+    e.flags = (uint8_t)(((!enc_ok || enc_err) ? RIG_SAMPLE_ENC_ERR : 0u) | (sat ? RIG_SAMPLE_SAT : 0u));
+    e.reserved = 0;
+    (void)rig_ring_push(&n->ring, &e); /* a full ring counts the overrun */
+}
+
+/* ------------------------------------------------------------------ output */
+
+static void emit(rig_node_t *n, const uint8_t *msg, size_t len)
+{
+    if (len != 0u && n->link.send(n->link.ctx, msg, len)) {
+        n->frames_sent++;
+    } else {
+        n->tx_errors++;
+    }
+}
+
+static void send_msg(rig_node_t *n, const rig_msg_t *m)
+{
+    size_t len = rig_encode(m, n->cfg.node_id, n->seq, n->ctl, sizeof n->ctl);
+    n->seq = (uint8_t)(n->seq + 1u);
+    emit(n, n->ctl, len);
+}
+
+static void flush_batch(rig_node_t *n)
+{
+    if (n->batch_n == 0u) {
+        return;
+    }
+    uint8_t *p = n->batch + RIG_HEADER_SIZE;
+    rig_put_u32(p, n->batch_first);
+    rig_put_u32(p + 4, n->batch_t0);
+    rig_put_u32(p + 8, n->batch_tlast - n->batch_t0);
+    size_t payload = RIG_SAMPLES_HEADER_SIZE + (size_t)n->batch_n * RIG_SAMPLE_RECORD_SIZE;
+    size_t len = rig_pack_message(RIG_VERSION, RIG_MSG_SAMPLES, n->cfg.node_id, n->seq, p, payload, n->batch,
+                                  sizeof n->batch);
+    n->seq = (uint8_t)(n->seq + 1u);
+    n->batch_n = 0;
+    emit(n, n->batch, len);
+}
+
+static void track_rate(rig_node_t *n, const rig_sample_entry_t *e)
+{
+    if (e->flags & RIG_SAMPLE_ENC_ERR) {
+        n->have_prev = false;
+        return;
+    }
+    if (n->have_prev) {
+        n->rate_counts += (int16_t)(uint16_t)(e->angle - n->prev_angle);
+        n->rate_ticks += (uint32_t)(e->t - n->prev_t);
+    }
+    n->have_prev = true;
+    n->prev_angle = e->angle;
+    n->prev_t = e->t;
+}
+
+static void take(rig_node_t *n, const rig_sample_entry_t *e)
+{
+    if (n->batch_n != 0u &&
+        (e->index != n->batch_first + n->batch_n || (uint32_t)(e->t - n->batch_t0) > SPAN_LIMIT)) {
+        flush_batch(n); /* a dropped sample (index gap) or a span too long ends the batch early */
+    }
+    if (n->batch_n == 0u) {
+        n->batch_first = e->index;
+        n->batch_t0 = e->t;
+    }
+    uint8_t *r = n->batch + RIG_HEADER_SIZE + RIG_SAMPLES_HEADER_SIZE + (size_t)n->batch_n * RIG_SAMPLE_RECORD_SIZE;
+    uint32_t word = ((uint32_t)e->raw & 0xFFFFFu) | (uint32_t)(e->flags & 0x0Fu) << RIG_ACCEL_BITS;
+    r[0] = (uint8_t)e->angle;
+    r[1] = (uint8_t)(e->angle >> 8);
+    r[2] = (uint8_t)word;
+    r[3] = (uint8_t)(word >> 8);
+    r[4] = (uint8_t)(word >> 16);
+    n->batch_tlast = e->t;
+    n->batch_n++;
+    track_rate(n, e);
+    if (n->batch_n >= n->cfg.info.batch_size) {
+        flush_batch(n);
+    }
+}
+
+bool rig_node_streaming(const rig_node_t *n)
+{
+    return atomic_load_explicit(&((rig_node_t *)n)->streaming, memory_order_relaxed);
+}
+
+uint32_t rig_node_overruns(const rig_node_t *n)
+{
+    return rig_ring_overruns(&n->ring);
+}
+
+void rig_node_status(rig_node_t *n, rig_status_t *st)
+{
+    uint32_t sf = atomic_load_explicit(&n->sensor_faults, memory_order_relaxed);
+    uint32_t ef = atomic_load_explicit(&n->encoder_faults, memory_order_relaxed);
+    bool streaming = rig_node_streaming(n);
+    if (n->rate_ticks > 0u) {
+        n->disc_rate = (float)n->rate_counts * (TWO_PI_F / 65536.0f) * (float)n->clock.hz / (float)n->rate_ticks;
+        n->rate_counts = 0;
+        n->rate_ticks = 0;
+    }
+    memset(st, 0, sizeof *st);
+    st->t_now = n->clock.now(n->clock.ctx);
+    st->uptime_ms = (uint32_t)(n->ticks64 * 1000u / n->clock.hz);
+    st->samples_dropped = rig_ring_overruns(&n->ring) - n->dropped_base;
+    st->tx_errors = n->tx_errors;
+    st->frames_sent = n->frames_sent;
+    st->disc_rate = n->disc_rate;
+    st->temperature_cC = n->ops.temperature_cC ? n->ops.temperature_cC(n->ops.ctx) : RIG_TEMPERATURE_NONE;
+    st->flags = (uint16_t)((streaming ? RIG_STATUS_STREAMING : 0u) |
+                           (ef != n->encoder_faults_seen ? RIG_STATUS_ENCODER_FAULT : 0u) |
+                           (sf != n->sensor_faults_seen ? RIG_STATUS_SENSOR_FAULT : 0u) |
+                           (streaming && fabsf(n->disc_rate) < STALL_RAD_S ? RIG_STATUS_STALLED : 0u));
+    n->encoder_faults_seen = ef;
+    n->sensor_faults_seen = sf;
+}
+
+static void send_status(rig_node_t *n)
+{
+    rig_msg_t m;
+    m.type = RIG_MSG_STATUS;
+    rig_node_status(n, &m.u.status);
+    send_msg(n, &m);
+}
+
+static void send_info(rig_node_t *n)
+{
+    rig_msg_t m;
+    m.type = RIG_MSG_DEVICE_INFO;
+    m.u.device_info = n->cfg.info;
+    send_msg(n, &m);
+}
+
+bool rig_node_poll(rig_node_t *n)
+{
+    bool did = false;
+    uint32_t now = n->clock.now(n->clock.ctx);
+    n->ticks64 += (uint32_t)(now - n->last_now);
+    n->last_now = now;
+
+    rig_sample_entry_t e;
+    while (rig_ring_pop(&n->ring, &e)) {
+        take(n, &e);
+        did = true;
+    }
+    if (n->batch_n != 0u && !rig_node_streaming(n)) {
+        flush_batch(n); /* stopped: send what was taken */
+        did = true;
+    }
+    while (n->ticks64 >= n->next_info || n->ticks64 >= n->next_status) {
+        if (n->next_info <= n->next_status) { /* on a tie DEVICE_INFO first, as the emulator */
+            send_info(n);
+            n->next_info += (uint64_t)n->cfg.info_period_ms * n->clock.hz / 1000u;
+        } else {
+            send_status(n);
+            n->next_status += (uint64_t)n->cfg.status_period_ms * n->clock.hz / 1000u;
+        }
+        did = true;
+    }
+    return did;
+}
+
+/* ------------------------------------------------------------------ input */
+
+static rig_ack_result_t apply(rig_node_t *n, const rig_command_t *cmd, bool *info, bool *status)
+{
+    float arg = 0.0f;
+    rig_ack_result_t r = rig_command_parse(cmd, &arg);
+    if (r != RIG_ACK_OK) {
+        return r;
+    }
+    switch (cmd->opcode) {
+    case RIG_OP_START:
+        if (!rig_node_streaming(n)) {
+            n->have_prev = false;
+            atomic_store_explicit(&n->streaming, true, memory_order_relaxed);
+        }
+        return RIG_ACK_OK;
+    case RIG_OP_STOP:
+        atomic_store_explicit(&n->streaming, false, memory_order_relaxed);
+        return RIG_ACK_OK;
+    case RIG_OP_GET_INFO:
+        *info = true;
+        return RIG_ACK_OK;
+    case RIG_OP_GET_STATUS:
+        *status = true;
+        return RIG_ACK_OK;
+    case RIG_OP_RESET_COUNTERS:
+        n->dropped_base = rig_ring_overruns(&n->ring);
+        n->frames_sent = 0;
+        n->tx_errors = 0;
+        return RIG_ACK_OK;
+    default:
+        break;
+    }
+    if (!isfinite(arg)) {
+        return RIG_ACK_BAD_ARGUMENT;
+    }
+    switch (cmd->opcode) {
+    case RIG_OP_SET_ODR: {
+        if (n->cfg.encoder_synchronous) {
+            return RIG_ACK_NOT_ALLOWED; /* the rate follows the disc */
+        }
+        if (n->ops.set_odr == NULL) {
+            return RIG_ACK_UNSUPPORTED;
+        }
+        float actual = 0.0f;
+        r = n->ops.set_odr(n->ops.ctx, arg, &actual);
+        if (r == RIG_ACK_OK) {
+            n->cfg.info.odr_hz = actual;
+        }
+        return r;
+    }
+    case RIG_OP_SET_RANGE: {
+        if (n->ops.set_range == NULL) {
+            return RIG_ACK_UNSUPPORTED;
+        }
+        if (arg <= 0.0f) {
+            return RIG_ACK_BAD_ARGUMENT;
+        }
+        float range = 0.0f, scale = 0.0f;
+        r = n->ops.set_range(n->ops.ctx, arg, &range, &scale);
+        if (r == RIG_ACK_OK) {
+            n->cfg.info.range = range;
+            n->cfg.info.scale = scale;
+        }
+        return r;
+    }
+    case RIG_OP_SET_SPEED:
+        if (n->ops.set_speed == NULL) {
+            return RIG_ACK_UNSUPPORTED;
+        }
+        if (arg < 0.0f || arg > n->cfg.max_speed_rad_s) {
+            return RIG_ACK_BAD_ARGUMENT;
+        }
+        return n->ops.set_speed(n->ops.ctx, arg);
+    default:
+        return RIG_ACK_UNKNOWN_OPCODE; /* not reached: rig_command_parse knows the opcodes */
+    }
+}
+
+static void handle(rig_node_t *n, const rig_header_t *h, const rig_msg_t *m, uint32_t t_rx)
+{
+    if (h->node != n->cfg.node_id && h->node != RIG_NODE_BROADCAST) {
+        n->rx_ignored++;
+        return;
+    }
+    rig_msg_t out;
+    if (m->type == RIG_MSG_TIMESYNC_REQ) {
+        n->timesyncs++;
+        out.type = RIG_MSG_TIMESYNC_RESP;
+        out.u.timesync_resp.host_ns = m->u.timesync_req.host_ns;
+        out.u.timesync_resp.t_rx = t_rx;
+        out.u.timesync_resp.t_tx = n->clock.now(n->clock.ctx);
+        send_msg(n, &out);
+        return;
+    }
+    if (m->type != RIG_MSG_COMMAND) {
+        n->rx_ignored++; /* node -> host types are not for a node */
+        return;
+    }
+    n->commands++;
+    bool info = false, status = false;
+    out.type = RIG_MSG_ACK;
+    out.u.ack.opcode = m->u.command.opcode;
+    out.u.ack.cmd_seq = h->seq;
+    out.u.ack.result = (uint8_t)apply(n, &m->u.command, &info, &status);
+    send_msg(n, &out);
+    if (info) {
+        send_info(n);
+    }
+    if (status) {
+        send_status(n);
+    }
+}
+
+void rig_node_feed_uart(rig_node_t *n, const uint8_t *data, size_t len, uint32_t t_rx)
+{
+    while (len > 0u) {
+        size_t used = 0;
+        rig_header_t h;
+        rig_msg_t m;
+        if (rig_uart_feed(&n->uart_rx, data, len, &used, &h, &m) == RIG_OK) {
+            handle(n, &h, &m, t_rx);
+        }
+        data += used;
+        len -= used;
+    }
+}
+
+void rig_node_handle_message(rig_node_t *n, const uint8_t *msg, size_t len, uint32_t t_rx)
+{
+    rig_header_t h;
+    rig_msg_t m;
+    if (rig_decode(msg, len, &h, &m) == RIG_OK) {
+        handle(n, &h, &m, t_rx);
+    } else {
+        n->can_rx_rejected++;
+    }
+}
+
+void rig_node_feed_can(rig_node_t *n, uint32_t id, bool extended, const uint8_t *data, size_t len, uint32_t t_rx)
+{
+    const uint8_t *msg = NULL;
+    size_t mlen = 0;
+    if (rig_can_rx_feed(&n->can_rx, id, extended, data, len, &msg, &mlen) == RIG_CAN_RX_DONE) {
+        rig_node_handle_message(n, msg, mlen, t_rx);
+    }
+}

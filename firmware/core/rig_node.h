@@ -1,0 +1,155 @@
+/*
+ * The node: what one disc MCU does, whatever board it runs on
+ * (the behaviour of rig/emulator/node.py, in C).
+ *
+ *  - Sample path (interrupt context): rig_node_data_ready() at each data-ready
+ *    edge with the timestamp the edge latched; it latches the encoder angle,
+ *    reads the sample, and pushes both into the lock-free sample ring. A full
+ *    ring refuses the sample and counts it (STATUS samples_dropped).
+ *  - Main loop: rig_node_poll() batches ring entries into SAMPLES messages
+ *    (ending a batch early at a dropped sample and when span would pass 2^31
+ *    ticks, SPEC 5.1), sends DEVICE_INFO at boot and every info period, STATUS
+ *    every status period; rig_node_feed_uart()/rig_node_feed_can() decode what
+ *    the host sends and answer every COMMAND addressed to the node with an ACK
+ *    (and DEVICE_INFO or STATUS for GET_INFO/GET_STATUS), every TIMESYNC_REQ
+ *    with a TIMESYNC_RESP.
+ *
+ * No allocation, no registers: the sensors, the clock and the link come from
+ * the port (rig_hal.h). Every message the node makes takes the next seq; one
+ * the link refuses is counted in tx_errors (and shows as a seq gap).
+ */
+#ifndef RIG_NODE_H
+#define RIG_NODE_H
+
+#include <stdatomic.h>
+#include <stdbool.h>
+#include <stddef.h>
+#include <stdint.h>
+
+#include "rig_can.h"
+#include "rig_cobs.h"
+#include "rig_hal.h"
+#include "rig_protocol.h"
+#include "rig_ring.h"
+
+#ifdef __cplusplus
+extern "C" {
+#endif
+
+#ifndef RIG_NODE_MAX_BATCH
+#define RIG_NODE_MAX_BATCH 64u
+#endif
+#define RIG_NODE_MAX_SAMPLES_MESSAGE \
+    (RIG_HEADER_SIZE + RIG_SAMPLES_HEADER_SIZE + RIG_NODE_MAX_BATCH * RIG_SAMPLE_RECORD_SIZE + RIG_CRC_SIZE)
+#define RIG_NODE_CTL_BUF 64u /* DEVICE_INFO, the largest other message the node sends, is 62 bytes */
+
+#define RIG_STATUS_STREAMING 0x01u
+#define RIG_STATUS_ENCODER_FAULT 0x02u
+#define RIG_STATUS_SENSOR_FAULT 0x04u
+#define RIG_STATUS_STALLED 0x08u
+
+/* The sensors as the sample path sees them (drivers bound by the port). */
+typedef struct {
+    /* Latch the encoder at the edge: native count (info.encoder_bits wide), and whether the
+     * encoder flagged an error or the frame failed its parity check. false: no reading. */
+    bool (*latch_angle)(void *ctx, uint16_t *count, bool *error);
+    /* Read the sample the edge announced: 20-bit raw value, and whether it is at the range
+     * limit. false: the read failed (counted as a sensor fault, the sample is lost). */
+    bool (*read_accel)(void *ctx, int32_t *raw, bool *sat);
+    void *ctx;
+} rig_sensor_t;
+
+/* Settings the commands change (any may be NULL: the command is then answered "unsupported"). */
+typedef struct {
+    /* Nearest supported rate within 1 % of hz into *actual, else RIG_ACK_BAD_ARGUMENT. */
+    rig_ack_result_t (*set_odr)(void *ctx, float hz, float *actual);
+    /* Smallest range >= ms2 into *range_ms2 and its LSB into *scale, else RIG_ACK_BAD_ARGUMENT. */
+    rig_ack_result_t (*set_range)(void *ctx, float ms2, float *range_ms2, float *scale);
+    rig_ack_result_t (*set_speed)(void *ctx, float rad_s);
+    /* Optional: sensor temperature in 0.01 degC, or RIG_TEMPERATURE_NONE. */
+    int16_t (*temperature_cC)(void *ctx);
+    void *ctx;
+} rig_node_ops_t;
+
+typedef struct {
+    uint8_t node_id;               /* 1..127 */
+    rig_device_info_t info;        /* what DEVICE_INFO says; odr/range/scale follow the commands */
+    bool encoder_synchronous;      /* samples triggered by the encoder: angles on the bin edge */
+    bool autostart;                /* stream from boot without a START */
+    uint32_t status_period_ms;     /* 1000 */
+    uint32_t info_period_ms;       /* 5000 */
+    float max_speed_rad_s;         /* SET_SPEED limit, 3000 (AS5047P: 28 krpm) */
+} rig_node_config_t;
+
+typedef struct {
+    rig_node_config_t cfg;
+    rig_sensor_t sensor;
+    rig_node_ops_t ops;
+    rig_link_t link;
+    rig_clock_t clock;
+
+    /* shared between the sample path (producer) and the main loop */
+    rig_ring_t ring;
+    atomic_bool streaming;
+    _Atomic uint32_t sensor_faults;  /* producer-owned */
+    _Atomic uint32_t encoder_faults; /* producer-owned */
+    uint32_t next_index;                 /* producer-owned: samples attempted while streaming */
+
+    /* main loop only */
+    uint8_t seq;
+    uint32_t frames_sent, tx_errors;
+    uint32_t dropped_base, sensor_faults_seen, encoder_faults_seen;
+    uint16_t batch_n;
+    uint32_t batch_first, batch_t0, batch_tlast;
+    uint8_t batch[RIG_NODE_MAX_SAMPLES_MESSAGE];
+    uint8_t ctl[RIG_NODE_CTL_BUF];
+    uint32_t last_now;
+    uint64_t ticks64, next_status, next_info;
+    bool have_prev;
+    uint16_t prev_angle;
+    uint32_t prev_t;
+    int64_t rate_counts;
+    uint64_t rate_ticks;
+    float disc_rate;
+    uint32_t commands, timesyncs, rx_ignored;
+    rig_uart_decoder_t uart_rx;
+    rig_can_rx_t can_rx;
+    uint32_t can_rx_rejected; /* reassembled CAN messages that failed rig_decode */
+} rig_node_t;
+
+/* A config with the protocol defaults (periods, batch 32, timestamp_hz from the clock). */
+void rig_node_config_defaults(rig_node_config_t *cfg, uint8_t node_id);
+
+/* false if the config cannot work (node id, batch size 1..RIG_NODE_MAX_BATCH, encoder bits). */
+bool rig_node_init(rig_node_t *n, const rig_node_config_t *cfg, rig_sensor_t sensor, rig_node_ops_t ops,
+                   rig_link_t link, rig_clock_t clock);
+
+/* Interrupt context: one data-ready edge, with the timestamp it latched. */
+void rig_node_data_ready(rig_node_t *n, uint32_t t_capture);
+
+/* Main loop: batch, send what is due. Returns true if it did anything (else the port may sleep). */
+bool rig_node_poll(rig_node_t *n);
+
+/* Main loop: bytes from the host's UART, received at tick t_rx. */
+void rig_node_feed_uart(rig_node_t *n, const uint8_t *data, size_t len, uint32_t t_rx);
+/* Main loop: one CAN frame from the host, received at tick t_rx. */
+void rig_node_feed_can(rig_node_t *n, uint32_t id, bool extended, const uint8_t *data, size_t len, uint32_t t_rx);
+/* Main loop: one whole message (any link), received at tick t_rx. */
+void rig_node_handle_message(rig_node_t *n, const uint8_t *msg, size_t len, uint32_t t_rx);
+
+/* The STATUS the node would send now. */
+void rig_node_status(rig_node_t *n, rig_status_t *st);
+
+bool rig_node_streaming(const rig_node_t *n);
+/* Ring overruns since start (not reset by RESET_COUNTERS). */
+uint32_t rig_node_overruns(const rig_node_t *n);
+
+/* The wire angle of a native count (SPEC 1): the bin centre, or its edge for encoder-synchronous
+ * sampling. */
+uint16_t rig_wire_angle(uint16_t count, uint8_t bits, bool at_edge);
+
+#ifdef __cplusplus
+}
+#endif
+
+#endif /* RIG_NODE_H */

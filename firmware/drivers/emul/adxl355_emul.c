@@ -1,0 +1,172 @@
+#include "adxl355_emul.h"
+
+#include <string.h>
+
+static void reset(adxl355_emul_t *e)
+{
+    memset(e->reg, 0, sizeof e->reg);
+    e->reg[ADXL355_DEVID_AD] = 0xADu;
+    e->reg[ADXL355_DEVID_MST] = 0x1Du;
+    e->reg[ADXL355_PARTID] = 0xEDu;
+    e->reg[ADXL355_REVID] = 0x01u;
+    e->reg[ADXL355_FIFO_SAMPLES] = 0x60u;
+    e->reg[ADXL355_RANGE] = 0x81u;     /* I2C_HS, lowest range */
+    e->reg[ADXL355_POWER_CTL] = 0x01u; /* standby */
+    e->reg[ADXL355_TEMP2] = 0x07u;     /* 1885 = 0x75D: 25 degC */
+    e->reg[ADXL355_TEMP1] = 0x5Du;
+    e->drdy = false;
+}
+
+void adxl355_emul_init(adxl355_emul_t *e, adxl_part_t part)
+{
+    memset(e, 0, sizeof *e);
+    e->part = part;
+    reset(e);
+}
+
+bool adxl355_emul_measuring(const adxl355_emul_t *e)
+{
+    return (e->reg[ADXL355_POWER_CTL] & ADXL355_POWER_STANDBY) == 0u;
+}
+
+uint8_t adxl355_emul_range_code(const adxl355_emul_t *e)
+{
+    return e->reg[ADXL355_RANGE] & 0x03u;
+}
+
+static uint8_t read_reg(adxl355_emul_t *e, uint8_t a)
+{
+    if (a >= sizeof e->reg) {
+        return 0;
+    }
+    uint8_t v = e->reg[a];
+    if (a == ADXL355_XDATA3 + 2u) { /* the X sample has been read out: data-ready clears */
+        e->reg[ADXL355_STATUS] &= (uint8_t)~ADXL355_STATUS_DATA_RDY;
+        e->drdy = false;
+    }
+    return v;
+}
+
+static void write_reg(adxl355_emul_t *e, uint8_t a, uint8_t v)
+{
+    switch (a) {
+    case ADXL355_RESET:
+        if (v == ADXL355_RESET_CODE) {
+            reset(e);
+        }
+        return;
+    case ADXL355_POWER_CTL:
+        e->reg[a] = v & 0x07u;
+        return;
+    case ADXL355_FILTER:
+    case ADXL355_RANGE:
+    case ADXL355_SYNC:
+    case ADXL355_INT_MAP:
+    case ADXL355_FIFO_SAMPLES:
+        if (adxl355_emul_measuring(e)) {
+            e->ignored_writes++; /* the part takes configuration in standby only */
+            return;
+        }
+        if (a == ADXL355_SYNC) {
+            v &= 0x07u;
+        }
+        e->reg[a] = v;
+        return;
+    case ADXL355_SELF_TEST:
+        e->reg[a] = v & 0x03u;
+        return;
+    default:
+        if (a >= 0x1Eu && a <= 0x27u) { /* offsets and activity: plain storage */
+            e->reg[a] = v;
+            return;
+        }
+        e->ignored_writes++; /* read-only or reserved */
+        return;
+    }
+}
+
+bool adxl355_emul_xfer(void *ctx, const uint8_t *tx, uint8_t *rx, size_t n)
+{
+    adxl355_emul_t *e = ctx;
+    e->transfers++;
+    if (e->fail_next) {
+        e->fail_next = false;
+        return false;
+    }
+    if (n == 0u) {
+        return true;
+    }
+    uint8_t addr = tx[0] >> 1;
+    bool rd = (tx[0] & 1u) != 0u;
+    if (rx != NULL) {
+        rx[0] = 0;
+    }
+    for (size_t i = 1; i < n; i++) {
+        uint8_t a = (uint8_t)(addr + (i - 1u));
+        if (rd) {
+            uint8_t v = read_reg(e, a);
+            if (rx != NULL) {
+                rx[i] = v;
+            }
+        } else {
+            write_reg(e, a, tx[i]);
+            if (rx != NULL) {
+                rx[i] = 0;
+            }
+        }
+    }
+    return true;
+}
+
+static void put20(uint8_t *p, int32_t v)
+{
+    uint32_t u = (uint32_t)v & 0xFFFFFu;
+    p[0] = (uint8_t)(u >> 12);
+    p[1] = (uint8_t)(u >> 4);
+    p[2] = (uint8_t)((u & 0x0Fu) << 4);
+}
+
+static int32_t clamp20(int64_t v)
+{
+    if (v > 524287) {
+        return 524287;
+    }
+    if (v < -524288) {
+        return -524288;
+    }
+    return (int32_t)v;
+}
+
+void adxl355_emul_convert_raw(adxl355_emul_t *e, int32_t x, int32_t y, int32_t z)
+{
+    if (!adxl355_emul_measuring(e)) {
+        return;
+    }
+    e->samples++;
+    if (e->reg[ADXL355_STATUS] & ADXL355_STATUS_DATA_RDY) {
+        e->missed++;
+    }
+    put20(&e->reg[ADXL355_XDATA3], clamp20(x));
+    put20(&e->reg[ADXL355_YDATA3], clamp20(y));
+    put20(&e->reg[ADXL355_ZDATA3], clamp20(z));
+    e->reg[ADXL355_STATUS] |= ADXL355_STATUS_DATA_RDY;
+    if ((e->reg[ADXL355_POWER_CTL] & ADXL355_POWER_DRDY_OFF) == 0u) {
+        e->drdy = true;
+    }
+}
+
+void adxl355_emul_convert(adxl355_emul_t *e, int32_t x_ug, int32_t y_ug, int32_t z_ug)
+{
+    int64_t lsb = adxl355_lsb_per_g(e->part, adxl355_emul_range_code(e));
+    /* round to nearest: value_ug * lsb_per_g / 1e6 */
+    int64_t x = ((int64_t)x_ug * lsb + (x_ug >= 0 ? 500000 : -500000)) / 1000000;
+    int64_t y = ((int64_t)y_ug * lsb + (y_ug >= 0 ? 500000 : -500000)) / 1000000;
+    int64_t z = ((int64_t)z_ug * lsb + (z_ug >= 0 ? 500000 : -500000)) / 1000000;
+    adxl355_emul_convert_raw(e, clamp20(x), clamp20(y), clamp20(z));
+}
+
+void adxl355_emul_set_temperature_raw(adxl355_emul_t *e, uint16_t t12)
+{
+    e->reg[ADXL355_TEMP2] = (uint8_t)((t12 >> 8) & 0x0Fu);
+    e->reg[ADXL355_TEMP1] = (uint8_t)t12;
+}

@@ -1,0 +1,361 @@
+/*
+ * The QEMU port (mps2-an385, Cortex-M3; or mps2-an386, Cortex-M4F): the node,
+ * the real ADXL355 and AS5047P drivers, and, since the machine has neither
+ * part, their register models behind the SPI HAL, driven by the
+ * deterministic disc model. CMSDK timer 0 at the output data rate is the
+ * data-ready edge; CMSDK timer 1 free-running at 25 MHz is the timestamp
+ * timer; the protocol goes out and comes in on CMSDK UART0.
+ *
+ * Modes (semihosting command line, QEMU -semihosting-config ...,arg=MODE):
+ *   selftest  stream from boot for RIG_QEMU_SELFTEST_SAMPLES samples, print the
+ *             sample-path cost, exit 0 if nothing was dropped or refused.
+ *   (default) wait for the host's commands; after STOP (with a START before it)
+ *             and the UART drained, exit with the same verdict; exit 3 when no
+ *             STOP comes within RIG_QEMU_TIMEOUT_S seconds of node time.
+ *   bench     time the sample path with the timestamp timer, interrupts off: run under
+ *             -icount shift=0 (one instruction = 1 ns, 40 per 25 MHz tick) it prints
+ *             instructions per sample of each stage, averaged over 2048 samples.
+ * Exit codes: 0 clean, 1 samples dropped / tx errors / faults, 2 init failed, 3 timeout.
+ */
+#include <stdbool.h>
+#include <stdint.h>
+#include <string.h>
+
+#include "adxl355_emul.h"
+#include "as5047p_emul.h"
+#include "disc_model.h"
+#include "rig_link.h"
+#include "rig_node.h"
+#include "rig_sensors.h"
+#include "semihost.h"
+
+#ifndef RIG_QEMU_SELFTEST_SAMPLES
+#define RIG_QEMU_SELFTEST_SAMPLES 8000u /* 2 s at 4 kHz */
+#endif
+#ifndef RIG_QEMU_TIMEOUT_S
+#define RIG_QEMU_TIMEOUT_S 120u
+#endif
+#define SYSCLK_HZ 25000000u
+#define NODE_ID 1u
+
+#define REG(a) (*(volatile uint32_t *)(a))
+#define UART0 0x40004000u
+#define UART_DATA REG(UART0 + 0x000u)
+#define UART_STATE REG(UART0 + 0x004u) /* bit 0 TX full, bit 1 RX full */
+#define UART_CTRL REG(UART0 + 0x008u)  /* bit 0 TX enable, bit 1 RX enable */
+#define UART_BAUDDIV REG(UART0 + 0x010u)
+#define TIMER0 0x40000000u
+#define TIMER1 0x40001000u
+#define TIMER_CTRL(t) REG((t) + 0x0u) /* bit 0 enable, bit 3 interrupt enable */
+#define TIMER_VALUE(t) REG((t) + 0x4u)
+#define TIMER_RELOAD(t) REG((t) + 0x8u)
+#define TIMER_INTCLEAR(t) REG((t) + 0xCu)
+#define NVIC_ISER0 REG(0xE000E100u)
+#define NVIC_ICER0 REG(0xE000E180u)
+#define TIMER0_IRQ 8u
+
+static rig_node_t node;
+static rig_uart_link_t ulink;
+static rig_sensors_t sensors;
+static adxl355_emul_t acc_model;
+static as5047p_emul_t enc_model;
+static rig_disc_t disc;
+/* sample-path cost, in timer ticks (25 MHz; with -icount shift=0 one instruction is 1 ns, so
+ * 40 instructions per tick) */
+static volatile uint32_t isr_count;
+static volatile uint64_t isr_ticks_node, isr_ticks_model;
+
+static inline uint32_t ticks(void)
+{
+    return ~TIMER_VALUE(TIMER1); /* counts down from 0xFFFFFFFF */
+}
+
+static uint32_t clock_now(void *ctx)
+{
+    (void)ctx;
+    return ticks();
+}
+
+void timer0_isr(void)
+{
+    uint32_t t = ticks(); /* the edge's timestamp, latched first */
+    TIMER_INTCLEAR(TIMER0) = 1u;
+    rig_disc_step(&disc, &acc_model, &enc_model); /* the "hardware": a conversion */
+    uint32_t t1 = ticks();
+    rig_node_data_ready(&node, t);
+    uint32_t t2 = ticks();
+    isr_ticks_model += t1 - t;
+    isr_ticks_node += t2 - t1;
+    isr_count++;
+}
+
+static size_t uart_write(void *ctx, const uint8_t *d, size_t n)
+{
+    (void)ctx;
+    size_t k = 0;
+    while (k < n && (UART_STATE & 1u) == 0u) {
+        UART_DATA = d[k++];
+    }
+    return k;
+}
+
+static size_t uart_read(void *ctx, uint8_t *d, size_t n)
+{
+    (void)ctx;
+    size_t k = 0;
+    while (k < n && (UART_STATE & 2u) != 0u) {
+        d[k++] = (uint8_t)UART_DATA;
+    }
+    return k;
+}
+
+static void irq_enable(void *ctx, bool on)
+{
+    (void)ctx;
+    if (on) {
+        NVIC_ISER0 = 1u << TIMER0_IRQ;
+    } else {
+        NVIC_ICER0 = 1u << TIMER0_IRQ;
+        __asm__ volatile("dsb\n isb");
+    }
+}
+
+static void odr_changed(void *ctx, float hz)
+{
+    (void)ctx;
+    TIMER_RELOAD(TIMER0) = (uint32_t)((float)SYSCLK_HZ / hz + 0.5f) - 1u;
+    rig_disc_set(&disc, disc.rate_rad_s, hz);
+}
+
+static rig_ack_result_t set_speed(void *ctx, float rad_s)
+{
+    irq_enable(ctx, false);
+    rig_disc_set(&disc, rad_s, disc.odr_hz);
+    irq_enable(ctx, true);
+    return RIG_ACK_OK;
+}
+
+static void put_u32(char **p, uint64_t v)
+{
+    char tmp[24];
+    int n = 0;
+    do {
+        tmp[n++] = (char)('0' + v % 10u);
+        v /= 10u;
+    } while (v != 0u);
+    while (n > 0) {
+        *(*p)++ = tmp[--n];
+    }
+}
+
+static void report(const char *mode, uint32_t verdict)
+{
+    char line[256], *p = line;
+    const char *parts[] = {"rig qemu: mode=", mode, " samples=", NULL};
+    for (int i = 0; parts[i]; i++) {
+        for (const char *s = parts[i]; *s; s++) {
+            *p++ = *s;
+        }
+    }
+    put_u32(&p, isr_count);
+    const char *k1 = " isr_node_ticks=";
+    for (const char *s = k1; *s; s++) {
+        *p++ = *s;
+    }
+    put_u32(&p, isr_ticks_node);
+    const char *k2 = " isr_model_ticks=";
+    for (const char *s = k2; *s; s++) {
+        *p++ = *s;
+    }
+    put_u32(&p, isr_ticks_model);
+    const char *k3 = " dropped=";
+    for (const char *s = k3; *s; s++) {
+        *p++ = *s;
+    }
+    put_u32(&p, rig_node_overruns(&node));
+    const char *k4 = " tx_errors=";
+    for (const char *s = k4; *s; s++) {
+        *p++ = *s;
+    }
+    put_u32(&p, node.tx_errors);
+    const char *k5 = " verdict=";
+    for (const char *s = k5; *s; s++) {
+        *p++ = *s;
+    }
+    put_u32(&p, verdict);
+    *p++ = '\n';
+    *p = 0;
+    semihost_puts(line);
+}
+
+static void put_str(char **p, const char *s)
+{
+    while (*s) {
+        *(*p)++ = *s++;
+    }
+}
+
+/* Instructions per sample x100 of `t` ticks over n samples, at 40 instructions per tick. */
+static void put_cost(char **p, const char *name, uint64_t t, uint32_t n)
+{
+    put_str(p, name);
+    put_u32(p, t * 40u * 100u / n);
+}
+
+static void bench(void)
+{
+    enum { BLOCKS = 64, PER = 32 };
+    irq_enable(NULL, false);
+    TIMER_CTRL(TIMER0) = 0u;
+    atomic_store(&node.streaming, true);
+    rig_node_poll(&node); /* boot messages out of the way */
+    while (rig_txq_count(&ulink.txq) != 0u) {
+        rig_uart_link_drain(&ulink);
+    }
+    uint64_t t_full = 0, t_model = 0, t_poll = 0, t_drain = 0, t_bus = 0;
+    static const uint8_t acc_tx[4] = {ADXL355_XDATA3 << 1 | 1u, 0, 0, 0}, enc_cmd[2] = {0xFF, 0xFF},
+                         enc_nop[2] = {0xC0, 0x00};
+    uint8_t rx[4];
+    for (int b = 0; b < BLOCKS; b++) {
+        uint32_t a = ticks();
+        for (int i = 0; i < PER; i++) {
+            rig_disc_step(&disc, &acc_model, &enc_model);
+            rig_node_data_ready(&node, ticks());
+        }
+        uint32_t m = ticks();
+        for (int i = 0; i < PER; i++) {
+            rig_disc_step(&disc, &acc_model, &enc_model);
+            (void)ticks();
+        }
+        uint32_t c = ticks();
+        rig_node_poll(&node);
+        uint32_t d = ticks();
+        while (rig_txq_count(&ulink.txq) != 0u) {
+            rig_uart_link_drain(&ulink);
+        }
+        uint32_t e = ticks();
+        uint32_t f = ticks();
+        for (int i = 0; i < PER; i++) { /* what the register models cost behind the SPI HAL */
+            (void)as5047p_emul_xfer(&enc_model, enc_cmd, rx, 2);
+            (void)as5047p_emul_xfer(&enc_model, enc_nop, rx, 2);
+            (void)adxl355_emul_xfer(&acc_model, acc_tx, rx, 4);
+            (void)ticks();
+        }
+        t_bus += ticks() - f;
+        t_full += m - a;
+        t_model += c - m;
+        t_poll += d - c;
+        t_drain += e - d;
+        /* the second loop's samples were not taken: the node sees them as dropped conversions
+         * (the index does not advance), which does not change the cost */
+    }
+    char line[256], *p = line;
+    uint32_t n = BLOCKS * PER;
+    put_str(&p, "rig qemu: bench samples=");
+    put_u32(&p, n);
+    put_cost(&p, " data_ready_x100=", t_full - t_model, n);
+    put_cost(&p, " spi_models_x100=", t_bus, n);
+    put_cost(&p, " disc_model_x100=", t_model, n);
+    put_cost(&p, " poll_x100=", t_poll, n);
+    put_cost(&p, " drain_x100=", t_drain, n);
+    put_str(&p, " overruns=");
+    put_u32(&p, rig_node_overruns(&node));
+    put_str(&p, " frames=");
+    put_u32(&p, node.frames_sent);
+    *p++ = '\n';
+    *p = 0;
+    semihost_puts(line);
+}
+
+static uint32_t verdict(void)
+{
+    bool clean = rig_node_overruns(&node) == 0u && node.tx_errors == 0u && acc_model.missed == 0u &&
+                 atomic_load(&node.sensor_faults) == 0u && atomic_load(&node.encoder_faults) == 0u &&
+                 sensors.acc.spi_errors == 0u && sensors.enc.parity_errors == 0u;
+    return clean ? 0u : 1u;
+}
+
+int main(void)
+{
+    char cmdline[64] = {0};
+    size_t cl = semihost_cmdline(cmdline, sizeof cmdline - 1u);
+    bool selftest = cl > 0u && strstr(cmdline, "selftest") != NULL;
+    bool benchmark = cl > 0u && strstr(cmdline, "bench") != NULL;
+
+    UART_BAUDDIV = 16u;
+    UART_CTRL = 3u;
+    TIMER_RELOAD(TIMER1) = 0xFFFFFFFFu;
+    TIMER_VALUE(TIMER1) = 0xFFFFFFFFu;
+    TIMER_CTRL(TIMER1) = 1u;
+
+    adxl355_emul_init(&acc_model, ADXL_PART_355);
+    as5047p_emul_init(&enc_model);
+    /* 10 rev/s, r = 1 cm: 4.03 g centripetal; 1 g in plane; +-8 g */
+    rig_disc_init(&disc, 62.831853f, 4000.0f, 0.01f, 1000000, 20000, 0);
+    adxl355_config_t acfg = {3, 0, 0, ADXL355_SYNC_INTERNAL};
+    rig_sensors_hooks_t hooks = {irq_enable, odr_changed, set_speed, NULL};
+    rig_spi_t acc_spi = {adxl355_emul_xfer, &acc_model}, enc_spi = {as5047p_emul_xfer, &enc_model};
+    if (!rig_sensors_init(&sensors, acc_spi, enc_spi, ADXL_PART_355, &acfg, hooks)) {
+        semihost_puts("rig qemu: sensors did not come up\n");
+        return 2;
+    }
+    rig_node_config_t cfg;
+    rig_node_config_defaults(&cfg, NODE_ID);
+    rig_sensors_fill_info(&sensors, &cfg.info);
+    cfg.info.disc_axis = 2;
+    cfg.info.radius_m = 0.01f;
+    cfg.info.serial = 0x51A0E001u;
+    cfg.autostart = selftest;
+    rig_uart_t uart = {uart_write, uart_read, NULL};
+    rig_uart_link_init(&ulink, uart);
+    rig_clock_t clock = {clock_now, SYSCLK_HZ, NULL};
+    if (!rig_node_init(&node, &cfg, rig_sensors_sample_path(&sensors), rig_sensors_ops(&sensors),
+                       rig_uart_link(&ulink), clock)) {
+        return 2;
+    }
+    static const uint8_t idle = 0; /* flush a receiver's partial frame (SPEC 3) */
+    (void)uart_write(NULL, &idle, 1);
+
+    if (benchmark) {
+        bench();
+        return rig_node_overruns(&node) == 0u && node.tx_errors == 0u ? 0 : 1;
+    }
+    TIMER_RELOAD(TIMER0) = SYSCLK_HZ / 4000u - 1u;
+    TIMER_VALUE(TIMER0) = SYSCLK_HZ / 4000u - 1u;
+    TIMER_CTRL(TIMER0) = 1u | 8u;
+    irq_enable(NULL, true);
+
+    bool started = false;
+    for (;;) {
+        uint8_t rx[64];
+        size_t n = uart_read(NULL, rx, sizeof rx);
+        if (n > 0u) {
+            rig_node_feed_uart(&node, rx, n, ticks());
+        }
+        rig_node_poll(&node);
+        rig_uart_link_drain(&ulink);
+        bool streaming = rig_node_streaming(&node);
+        started |= streaming;
+        bool drained = rig_txq_count(&ulink.txq) == 0u;
+        if (selftest && isr_count >= RIG_QEMU_SELFTEST_SAMPLES) {
+            atomic_store(&node.streaming, false);
+            irq_enable(NULL, false);
+            rig_node_poll(&node); /* the last partial batch */
+            while (rig_txq_count(&ulink.txq) != 0u) {
+                rig_uart_link_drain(&ulink);
+            }
+            uint32_t v = verdict();
+            report("selftest", v);
+            return (int)v;
+        }
+        if (!selftest && started && !streaming && drained && rig_ring_count(&node.ring) == 0u && node.batch_n == 0u) {
+            uint32_t v = verdict();
+            report("interactive", v);
+            return (int)v;
+        }
+        if (node.ticks64 > (uint64_t)RIG_QEMU_TIMEOUT_S * SYSCLK_HZ) {
+            report("timeout", 3);
+            return 3;
+        }
+    }
+}

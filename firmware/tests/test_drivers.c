@@ -1,0 +1,354 @@
+/*
+ * The drivers against their emulated peers (drivers/emul): the ADXL355 driver
+ * through the SPI HAL into the ADXL355 register model, the AS5047P driver into
+ * the AS5047P model, and the two bound to the node (drivers/rig_sensors.c)
+ * with the deterministic disc model driving both.
+ */
+#define _POSIX_C_SOURCE 200809L
+
+#include <math.h>
+#include <setjmp.h>
+#include <stdarg.h>
+#include <stddef.h>
+#include <stdint.h>
+#include <string.h>
+
+#include <cmocka.h>
+
+#include "adxl355.h"
+#include "adxl355_emul.h"
+#include "as5047p.h"
+#include "as5047p_emul.h"
+#include "disc_model.h"
+#include "rig_sensors.h"
+
+static adxl355_emul_t acc_e;
+static as5047p_emul_t enc_e;
+static adxl355_t acc;
+static as5047p_t enc;
+
+static rig_spi_t acc_spi(void)
+{
+    rig_spi_t s = {adxl355_emul_xfer, &acc_e};
+    return s;
+}
+
+static rig_spi_t enc_spi(void)
+{
+    rig_spi_t s = {as5047p_emul_xfer, &enc_e};
+    return s;
+}
+
+static const adxl355_config_t cfg_default = {1, 0, 0, ADXL355_SYNC_INTERNAL};
+
+/* ------------------------------------------------------------------ ADXL355 */
+
+static void test_adxl355_init_and_config(void **state)
+{
+    (void)state;
+    adxl355_emul_init(&acc_e, ADXL_PART_355);
+    assert_true(adxl355_init(&acc, acc_spi(), ADXL_PART_355, &cfg_default));
+    assert_true(adxl355_emul_measuring(&acc_e));
+    assert_int_equal(acc_e.ignored_writes, 0); /* every configuration write was made in standby */
+    adxl355_config_t c = {3, 2, 1, ADXL355_SYNC_EXTERNAL};
+    assert_true(adxl355_configure(&acc, &c));
+    assert_int_equal(acc_e.reg[ADXL355_FILTER], 0x12);
+    assert_int_equal(acc_e.reg[ADXL355_RANGE] & 3, 3);
+    assert_int_equal(acc_e.reg[ADXL355_SYNC], 1);
+    assert_int_equal(acc_e.ignored_writes, 0);
+    /* the model refuses configuration while measuring, as the part does */
+    assert_true(adxl355_write_reg(&acc, ADXL355_RANGE, 1));
+    assert_int_equal(acc_e.ignored_writes, 1);
+    assert_int_equal(acc_e.reg[ADXL355_RANGE] & 3, 3);
+    c.range_code = 0;
+    assert_false(adxl355_configure(&acc, &c));
+    /* no part (ids wrong) */
+    adxl355_emul_init(&acc_e, ADXL_PART_355);
+    acc_e.fail_next = true;
+    assert_false(adxl355_init(&acc, acc_spi(), ADXL_PART_355, &cfg_default));
+    assert_int_equal(acc.spi_errors, 1);
+}
+
+static void test_adxl355_data(void **state)
+{
+    (void)state;
+    adxl355_emul_init(&acc_e, ADXL_PART_355);
+    assert_true(adxl355_init(&acc, acc_spi(), ADXL_PART_355, &cfg_default));
+    adxl355_emul_convert(&acc_e, 1000000, -1000000, 1);
+    assert_true(acc_e.drdy);
+    uint8_t st = 0;
+    assert_true(adxl355_read_status(&acc, &st));
+    assert_int_equal(st & ADXL355_STATUS_DATA_RDY, 1);
+    int32_t xyz[3];
+    assert_true(adxl355_read_xyz(&acc, xyz));
+    assert_int_equal(xyz[0], 256000); /* 1 g at +-2 g: 256000 LSB/g */
+    assert_int_equal(xyz[1], -256000);
+    assert_int_equal(xyz[2], 0);
+    assert_false(acc_e.drdy); /* reading the sample clears data-ready */
+    /* 20-bit limits and sign extension */
+    adxl355_emul_convert_raw(&acc_e, -1, 524287, -524288);
+    assert_true(adxl355_read_xyz(&acc, xyz));
+    assert_int_equal(xyz[0], -1);
+    assert_int_equal(xyz[1], 524287);
+    assert_int_equal(xyz[2], -524288);
+    assert_int_equal(acc_e.reg[ADXL355_XDATA3], 0xFF);
+    assert_int_equal(acc_e.reg[ADXL355_XDATA3 + 2], 0xF0);
+    /* 3 g saturates at +-2 g, not at +-8 g */
+    adxl355_emul_convert(&acc_e, 3000000, 0, 0);
+    int32_t x = 0;
+    assert_true(adxl355_read_axis(&acc, ADXL355_XDATA3, &x));
+    assert_int_equal(x, 524287);
+    adxl355_config_t c = cfg_default;
+    c.range_code = 3;
+    assert_true(adxl355_configure(&acc, &c));
+    adxl355_emul_convert(&acc_e, 3000000, 0, 0);
+    assert_true(adxl355_read_axis(&acc, ADXL355_XDATA3, &x));
+    assert_int_equal(x, 192000); /* 64000 LSB/g */
+    /* a conversion nobody read is a miss the model counts */
+    adxl355_emul_convert(&acc_e, 0, 0, 0);
+    adxl355_emul_convert(&acc_e, 0, 0, 0);
+    assert_int_equal(acc_e.missed, 1);
+    int16_t t = 0;
+    assert_true(adxl355_read_temperature(&acc, &t));
+    assert_int_equal(t, 2500);
+    adxl355_emul_set_temperature_raw(&acc_e, 1885 - 181); /* -9.05 LSB/degC: +20 degC */
+    assert_true(adxl355_read_temperature(&acc, &t));
+    assert_int_equal(t, 4500);
+}
+
+static void test_adxl355_tables(void **state)
+{
+    (void)state;
+    float a = 0;
+    assert_int_equal(adxl355_odr_code(4000.0f, &a), 0);
+    assert_true(a == 4000.0f);
+    assert_int_equal(adxl355_odr_code(3961.0f, &a), 0); /* within 1 % */
+    assert_int_equal(adxl355_odr_code(3950.0f, &a), -1);
+    assert_int_equal(adxl355_odr_code(1000.0f, &a), 2);
+    assert_int_equal(adxl355_odr_code(3.90625f, &a), 10);
+    assert_int_equal(adxl355_odr_code(1234.0f, &a), -1);
+    assert_int_equal(adxl355_range_code_for(ADXL_PART_355, 19.6f), 1);
+    assert_int_equal(adxl355_range_code_for(ADXL_PART_355, 30.0f), 2);
+    assert_int_equal(adxl355_range_code_for(ADXL_PART_355, 50.0f), 3);
+    assert_int_equal(adxl355_range_code_for(ADXL_PART_355, 100.0f), -1);
+    assert_int_equal(adxl355_range_code_for(ADXL_PART_357, 100.0f), 2);
+    assert_int_equal(adxl355_lsb_per_g(ADXL_PART_357, 1), 51200);
+    assert_int_equal(adxl355_range_g(ADXL_PART_357, 3), 40);
+    const uint8_t b[3] = {0x80, 0x00, 0x00};
+    assert_int_equal(adxl355_decode20(b), -524288);
+}
+
+/* ------------------------------------------------------------------ AS5047P */
+
+static void test_as5047p_frames(void **state)
+{
+    (void)state;
+    assert_int_equal(as5047p_command(AS5047P_ANGLECOM, true), 0xFFFF);
+    assert_int_equal(as5047p_command(AS5047P_NOP, true), 0xC000);
+    assert_int_equal(as5047p_command(AS5047P_ERRFL, true), 0x4001);
+    assert_int_equal(as5047p_command(AS5047P_DIAAGC, true), 0xFFFC);
+    assert_int_equal(as5047p_command(AS5047P_ZPOSM, false), 0x0016 | 0x8000);
+}
+
+static void test_as5047p_angle(void **state)
+{
+    (void)state;
+    as5047p_emul_init(&enc_e);
+    assert_true(as5047p_init(&enc, enc_spi()));
+    uint16_t c = 0;
+    bool err = true;
+    enc_e.angle = 12345;
+    assert_true(as5047p_angle(&enc, &c, &err));
+    assert_int_equal(c, 12345);
+    assert_false(err);
+    assert_true(as5047p_set_zero(&enc, 345));
+    assert_true(as5047p_angle(&enc, &c, &err));
+    assert_int_equal(c, 12000);
+    enc_e.angle = 100;
+    assert_true(as5047p_angle(&enc, &c, &err));
+    assert_int_equal(c, (100 - 345) & 0x3FFF);
+    /* a corrupted answer (the NOP frame that carries the angle) fails its parity */
+    enc_e.angle = 777;
+    assert_true(as5047p_set_zero(&enc, 0));
+    uint32_t pe = enc.parity_errors;
+    enc_e.corrupt_at = enc_e.frames + 2u;
+    assert_true(as5047p_angle(&enc, &c, &err));
+    assert_true(err);
+    assert_int_equal(enc.parity_errors, pe + 1u);
+    assert_true(as5047p_angle(&enc, &c, &err));
+    assert_false(err);
+    assert_int_equal(c, 777);
+    uint8_t rx[2];
+    /* a command with bad parity from the host: PARERR, EF on the next answer; the driver reports
+     * the sample as bad, clears ERRFL, and the next read is clean */
+    const uint8_t bad[2] = {0x7F, 0xFF}; /* ANGLECOM read without its parity bit */
+    assert_true(as5047p_emul_xfer(&enc_e, bad, rx, 2));
+    assert_int_equal(enc_e.errfl, AS5047P_ERR_PARERR);
+    assert_true(as5047p_angle(&enc, &c, &err));
+    assert_true(err);
+    assert_int_equal(enc.last_errfl, AS5047P_ERR_PARERR);
+    assert_int_equal(enc_e.errfl, 0);
+    assert_true(as5047p_angle(&enc, &c, &err));
+    assert_false(err);
+    assert_int_equal(c, 777);
+    /* a 3-byte transfer is a framing error */
+    uint8_t three[3] = {0, 0, 0};
+    assert_true(as5047p_emul_xfer(&enc_e, three, NULL, 3));
+    assert_int_equal(enc_e.errfl, AS5047P_ERR_FRERR);
+    assert_true(as5047p_angle(&enc, &c, &err));
+    assert_true(err);
+    /* an unknown address: INVCOMM */
+    uint16_t v = 0;
+    assert_true(as5047p_read(&enc, 0x1234, &v, &err));
+    assert_true(err); /* EF */
+    assert_true(as5047p_read(&enc, AS5047P_ERRFL, &v, &err));
+    assert_int_equal(v, AS5047P_ERR_INVCOMM);
+    assert_false(err); /* reading ERRFL cleared it: its answer carries no EF */
+    assert_int_equal(enc_e.errfl, 0);
+}
+
+static void test_as5047p_magnet(void **state)
+{
+    (void)state;
+    as5047p_emul_init(&enc_e);
+    enc_e.diaagc |= AS5047P_DIAAGC_MAGH;
+    assert_false(as5047p_init(&enc, enc_spi()));
+    as5047p_emul_init(&enc_e);
+    enc_e.diaagc &= (uint16_t)~AS5047P_DIAAGC_LF;
+    assert_false(as5047p_init(&enc, enc_spi()));
+    as5047p_emul_init(&enc_e);
+    assert_true(as5047p_init(&enc, enc_spi()));
+    assert_true(as5047p_write(&enc, AS5047P_SETTINGS2, 0x0024));
+    assert_int_equal(enc_e.settings2, 0x0024);
+    assert_false(as5047p_write(&enc, AS5047P_MAG, 1)); /* read-only: INVCOMM, not taken */
+}
+
+/* ------------------------------------------------------------------ bound to the node, with the disc model */
+
+static rig_sensors_t sensors;
+static uint32_t tnow;
+static float hook_odr;
+
+static uint32_t clk(void *ctx)
+{
+    (void)ctx;
+    return tnow;
+}
+
+static void irq(void *ctx, bool on)
+{
+    (void)ctx;
+    (void)on;
+}
+
+static void odr_changed(void *ctx, float hz)
+{
+    (void)ctx;
+    hook_odr = hz;
+}
+
+static uint8_t last_msg[RIG_MAX_MESSAGE];
+static rig_msg_t last_samples;
+static uint32_t n_samples_msgs;
+static double fit_sum_c, fit_sum_s, fit_sum, fit_n;
+
+static bool link_send(void *ctx, const uint8_t *msg, size_t len)
+{
+    (void)ctx;
+    memcpy(last_msg, msg, len);
+    rig_header_t h;
+    rig_msg_t m;
+    assert_int_equal(rig_decode(last_msg, len, &h, &m), RIG_OK);
+    if (h.type == RIG_MSG_SAMPLES) {
+        last_samples = m;
+        n_samples_msgs++;
+        for (uint16_t k = 0; k < m.u.samples.n; k++) {
+            rig_sample_t s = rig_sample_get(&m.u.samples, k);
+            double phi = 2.0 * 3.14159265358979 * s.angle / 65536.0;
+            fit_sum_c += s.raw * cos(phi);
+            fit_sum_s += s.raw * sin(phi);
+            fit_sum += s.raw;
+            fit_n += 1;
+        }
+    }
+    return true;
+}
+
+static void test_sample_path_with_disc(void **state)
+{
+    (void)state;
+    adxl355_emul_init(&acc_e, ADXL_PART_355);
+    as5047p_emul_init(&enc_e);
+    adxl355_config_t c = {3, 0, 0, ADXL355_SYNC_INTERNAL}; /* +-8 g: 4 g centripetal + 1 g */
+    rig_sensors_hooks_t hooks = {irq, odr_changed, NULL, NULL};
+    assert_true(rig_sensors_init(&sensors, acc_spi(), enc_spi(), ADXL_PART_355, &c, hooks));
+    rig_node_config_t cfg;
+    rig_node_config_defaults(&cfg, 1);
+    rig_sensors_fill_info(&sensors, &cfg.info);
+    cfg.autostart = true;
+    rig_link_t link = {link_send, NULL};
+    rig_clock_t clock = {clk, 1000000u, NULL};
+    static rig_node_t node;
+    assert_true(rig_node_init(&node, &cfg, rig_sensors_sample_path(&sensors), rig_sensors_ops(&sensors), link, clock));
+    rig_disc_t disc;
+    rig_disc_init(&disc, 62.831853f, 4000.0f, 0.01f, 1000000, 0, 0);
+    fit_sum_c = fit_sum_s = fit_sum = fit_n = 0;
+    n_samples_msgs = 0;
+    for (int i = 0; i < 4000; i++) { /* 1 s: 10 revolutions */
+        tnow += 250u;
+        rig_disc_step(&disc, &acc_e, &enc_e);
+        rig_node_data_ready(&node, tnow);
+        if (i % 8 == 7) {
+            rig_node_poll(&node);
+        }
+    }
+    assert_int_equal(n_samples_msgs, 125);
+    assert_int_equal(acc_e.missed, 0);
+    /* least squares over whole revolutions: raw = c cos(phi) + s sin(phi) + dc */
+    double amp_c = 2.0 * fit_sum_c / fit_n, amp_s = 2.0 * fit_sum_s / fit_n, dc = fit_sum / fit_n;
+    double lsb = 64000.0; /* per g at +-8 g */
+    assert_true(fabs(amp_c / lsb - 1.0) < 0.01);
+    assert_true(fabs(amp_s / lsb) < 0.01);
+    /* r w^2 = 0.01 * 62.83^2 = 39.48 m/s^2 = 4.026 g */
+    assert_true(fabs(dc / lsb - 0.01 * 62.831853 * 62.831853 / 9.80665) < 0.01);
+    /* SET_RANGE through the node reconfigures the part */
+    rig_ack_result_t r;
+    float range = 0, scale = 0;
+    rig_node_ops_t ops = rig_sensors_ops(&sensors);
+    r = ops.set_range(ops.ctx, 50.0f, &range, &scale);
+    assert_int_equal(r, RIG_ACK_OK);
+    assert_int_equal(adxl355_emul_range_code(&acc_e), 3);
+    r = ops.set_odr(ops.ctx, 2000.0f, &range);
+    assert_int_equal(r, RIG_ACK_OK);
+    assert_true(hook_odr == 2000.0f);
+    assert_int_equal(acc_e.reg[ADXL355_FILTER] & 0x0F, 1);
+    assert_int_equal(ops.set_speed(ops.ctx, 1.0f), RIG_ACK_UNSUPPORTED);
+}
+
+static void test_sine(void **state)
+{
+    (void)state;
+    double worst = 0;
+    for (uint32_t k = 0; k < 100000u; k++) {
+        uint32_t ph = k * 42949u;
+        double want = sin(ph / 4294967296.0 * 2.0 * 3.14159265358979323846);
+        double got = rig_sin_q30(ph) / 1073741824.0;
+        worst = fmax(worst, fabs(got - want));
+    }
+    assert_true(worst < 1e-5);
+}
+
+int main(void)
+{
+    const struct CMUnitTest tests[] = {
+        cmocka_unit_test(test_adxl355_init_and_config),
+        cmocka_unit_test(test_adxl355_data),
+        cmocka_unit_test(test_adxl355_tables),
+        cmocka_unit_test(test_as5047p_frames),
+        cmocka_unit_test(test_as5047p_angle),
+        cmocka_unit_test(test_as5047p_magnet),
+        cmocka_unit_test(test_sine),
+        cmocka_unit_test(test_sample_path_with_disc),
+    };
+    return cmocka_run_group_tests(tests, NULL, NULL);
+}

@@ -1,0 +1,535 @@
+/*
+ * The node state machine (core/rig_node.c) on a fake HAL: a settable clock, a
+ * scripted encoder and accelerometer, and a link that records (or refuses)
+ * every message. Checks the behaviour rig/emulator/node.py has: DEVICE_INFO at
+ * boot and every 5 s, STATUS every 1 s, SAMPLES in batches with the SPEC 5.1
+ * early ends, an ACK for every command addressed to the node (NACK codes of
+ * SPEC 5.5), TIMESYNC_RESP, counters, and nothing lost without a count. The
+ * UART link end to end: the bytes decode with zero rejected frames even when
+ * the transmit queue overflows.
+ */
+#define _POSIX_C_SOURCE 200809L
+
+#include <math.h>
+#include <setjmp.h>
+#include <stdarg.h>
+#include <stddef.h>
+#include <stdint.h>
+#include <string.h>
+
+#include <cmocka.h>
+
+#include "rig_cobs.h"
+#include "rig_link.h"
+#include "rig_node.h"
+#include "rig_protocol.h"
+
+#define HZ 1000000u
+#define MAXMSG 512
+
+typedef struct {
+    uint8_t bytes[RIG_MAX_MESSAGE];
+    size_t len;
+    rig_header_t h;
+    rig_msg_t m;
+} sent_t;
+
+static sent_t sent[MAXMSG];
+static size_t nsent;
+static bool refuse;
+static uint32_t now_ticks;
+static uint16_t enc_count;
+static bool enc_err, enc_fail, acc_fail;
+static int32_t acc_raw;
+static rig_node_t node;
+static float odr_set;
+
+static uint32_t clk(void *ctx)
+{
+    (void)ctx;
+    return now_ticks;
+}
+
+static bool link_send(void *ctx, const uint8_t *msg, size_t len)
+{
+    (void)ctx;
+    if (refuse || nsent >= MAXMSG) {
+        return false;
+    }
+    sent_t *s = &sent[nsent++];
+    memcpy(s->bytes, msg, len);
+    s->len = len;
+    assert_int_equal(rig_decode(s->bytes, len, &s->h, &s->m), RIG_OK);
+    return true;
+}
+
+static bool latch(void *ctx, uint16_t *c, bool *e)
+{
+    (void)ctx;
+    *c = enc_count;
+    *e = enc_err;
+    return !enc_fail;
+}
+
+static bool accel(void *ctx, int32_t *raw, bool *sat)
+{
+    (void)ctx;
+    *raw = acc_raw;
+    *sat = false;
+    return !acc_fail;
+}
+
+static rig_ack_result_t set_odr(void *ctx, float hz, float *actual)
+{
+    (void)ctx;
+    if (hz != 2000.0f && hz != 4000.0f) {
+        return RIG_ACK_BAD_ARGUMENT;
+    }
+    odr_set = hz;
+    *actual = hz;
+    return RIG_ACK_OK;
+}
+
+static rig_node_config_t config(void)
+{
+    rig_node_config_t cfg;
+    rig_node_config_defaults(&cfg, 3);
+    cfg.info.serial = 0xC0FFEEu;
+    return cfg;
+}
+
+static rig_sensor_t sensor(void)
+{
+    rig_sensor_t s = {latch, accel, NULL};
+    return s;
+}
+
+static int setup(void **state)
+{
+    (void)state;
+    nsent = 0;
+    refuse = false;
+    now_ticks = 12345u;
+    enc_count = 0;
+    enc_err = enc_fail = acc_fail = false;
+    acc_raw = 0;
+    odr_set = 0;
+    rig_node_config_t cfg = config();
+    rig_node_ops_t ops = {set_odr, NULL, NULL, NULL, NULL};
+    rig_link_t link = {link_send, NULL};
+    rig_clock_t clock = {clk, HZ, NULL};
+    assert_true(rig_node_init(&node, &cfg, sensor(), ops, link, clock));
+    return 0;
+}
+
+static size_t count_type(uint8_t type, size_t from)
+{
+    size_t n = 0;
+    for (size_t i = from; i < nsent; i++) {
+        n += sent[i].h.type == type;
+    }
+    return n;
+}
+
+/* A COMMAND from the host, fed through the node's UART decoder. */
+static void command(uint8_t dest, uint8_t seq, uint8_t opcode, const uint8_t *args, uint16_t nargs)
+{
+    rig_msg_t m;
+    m.type = RIG_MSG_COMMAND;
+    m.u.command.opcode = opcode;
+    m.u.command.args = args;
+    m.u.command.args_len = nargs;
+    uint8_t buf[64], wire[80];
+    size_t len = rig_encode(&m, dest, seq, buf, sizeof buf);
+    assert_true(len > 0u);
+    size_t w = rig_uart_frame(buf, len, wire, sizeof wire);
+    rig_node_feed_uart(&node, wire, w, now_ticks);
+}
+
+static void command_f32(uint8_t seq, uint8_t opcode, float v)
+{
+    uint8_t a[4];
+    rig_put_f32(a, v);
+    command(3, seq, opcode, a, 4);
+}
+
+static const rig_ack_t *last_ack(void)
+{
+    for (size_t i = nsent; i > 0; i--) {
+        if (sent[i - 1].h.type == RIG_MSG_ACK) {
+            return &sent[i - 1].m.u.ack;
+        }
+    }
+    fail_msg("no ACK sent");
+    return NULL;
+}
+
+static void edges(uint32_t k, uint32_t dt)
+{
+    for (uint32_t i = 0; i < k; i++) {
+        now_ticks += dt;
+        enc_count = (uint16_t)((enc_count + 1u) & 0x3FFFu);
+        acc_raw = (int32_t)(i % 2u ? -(int32_t)i : (int32_t)i);
+        rig_node_data_ready(&node, now_ticks);
+    }
+}
+
+static void test_boot_and_periodic(void **state)
+{
+    (void)state;
+    assert_true(rig_node_poll(&node));
+    assert_int_equal(nsent, 2);
+    assert_int_equal(sent[0].h.type, RIG_MSG_DEVICE_INFO);
+    assert_int_equal(sent[0].h.node, 3);
+    assert_int_equal(sent[0].h.seq, 0);
+    assert_int_equal(sent[0].m.u.device_info.timestamp_hz, HZ);
+    assert_int_equal(sent[0].m.u.device_info.batch_size, 32);
+    assert_int_equal(sent[0].m.u.device_info.serial, 0xC0FFEEu);
+    assert_int_equal(sent[1].h.type, RIG_MSG_STATUS);
+    assert_int_equal(sent[1].h.seq, 1);
+    assert_int_equal(sent[1].m.u.status.flags & RIG_STATUS_STREAMING, 0);
+    assert_false(rig_node_poll(&node)); /* nothing due */
+    for (int s = 0; s < 10; s++) {
+        now_ticks += HZ / 2u;
+        rig_node_poll(&node);
+        now_ticks += HZ / 2u;
+        rig_node_poll(&node);
+    }
+    /* 0..10 s: STATUS at 0,1,..,10, DEVICE_INFO at 0, 5, 10 */
+    assert_int_equal(count_type(RIG_MSG_STATUS, 0), 11);
+    assert_int_equal(count_type(RIG_MSG_DEVICE_INFO, 0), 3);
+    for (size_t i = 0; i < nsent; i++) {
+        assert_int_equal(sent[i].h.seq, (uint8_t)i); /* +1 per message, of any type */
+    }
+    const rig_status_t *st = &sent[nsent - 1].m.u.status;
+    assert_int_equal(st->uptime_ms, 10000);
+    assert_int_equal(st->frames_sent, nsent - 1);
+    assert_int_equal(st->temperature_cC, RIG_TEMPERATURE_NONE);
+}
+
+static void test_batches(void **state)
+{
+    (void)state;
+    rig_node_poll(&node);
+    edges(10, 250); /* not streaming: nothing queued, nothing counted */
+    rig_node_poll(&node);
+    assert_int_equal(count_type(RIG_MSG_SAMPLES, 0), 0);
+    command(3, 77, RIG_OP_START, NULL, 0);
+    assert_int_equal(last_ack()->cmd_seq, 77);
+    assert_int_equal(last_ack()->result, RIG_ACK_OK);
+    assert_int_equal(last_ack()->opcode, RIG_OP_START);
+    size_t from = nsent;
+    uint32_t t_first = now_ticks + 250u;
+    uint16_t c_first = (uint16_t)(enc_count + 1u);
+    edges(64, 250);
+    rig_node_poll(&node);
+    assert_int_equal(count_type(RIG_MSG_SAMPLES, from), 2);
+    const rig_samples_t *b0 = &sent[from].m.u.samples, *b1 = &sent[from + 1].m.u.samples;
+    assert_int_equal(b0->n, 32);
+    assert_int_equal(b0->first_index, 0);
+    assert_int_equal(b1->first_index, 32);
+    assert_int_equal(b0->t0, t_first);
+    assert_int_equal(b0->span, 31u * 250u);
+    assert_int_equal(b1->t0, t_first + 32u * 250u);
+    rig_sample_t s0 = rig_sample_get(b0, 0), s1 = rig_sample_get(b0, 1);
+    /* a free-running read of a 14-bit count c is the bin centre: (c << 2) + 2 */
+    assert_int_equal(s0.angle, (uint16_t)((c_first << 2) + 2u));
+    assert_int_equal(s1.angle, (uint16_t)(((c_first + 1u) << 2) + 2u));
+    assert_int_equal(s0.raw, 0);
+    assert_int_equal(s1.raw, -1);
+    assert_int_equal(s0.flags, 0);
+    /* STOP sends what was taken */
+    edges(5, 250);
+    command(3, 78, RIG_OP_STOP, NULL, 0);
+    rig_node_poll(&node);
+    const sent_t *last = &sent[nsent - 1];
+    assert_int_equal(last->h.type, RIG_MSG_SAMPLES);
+    assert_int_equal(last->m.u.samples.n, 5);
+    assert_int_equal(last->m.u.samples.first_index, 64);
+}
+
+static void test_overrun_counted(void **state)
+{
+    (void)state;
+    command(3, 1, RIG_OP_START, NULL, 0);
+    rig_node_poll(&node);
+    edges(20, 250);
+    rig_node_poll(&node); /* 20 samples in the open batch */
+    size_t from = nsent;
+    edges(RIG_RING_CAPACITY + 5u, 250); /* the main loop stalls: 5 samples find the ring full */
+    assert_int_equal(rig_node_overruns(&node), 5);
+    rig_node_poll(&node);
+    edges(1, 250);
+    rig_node_poll(&node);
+    /* batches 0.., contiguous up to index 147; the next sample is 153: the batch ends early */
+    uint32_t expect_first = 0;
+    size_t k = 0;
+    for (size_t i = from; i < nsent; i++) {
+        if (sent[i].h.type != RIG_MSG_SAMPLES) {
+            continue;
+        }
+        assert_int_equal(sent[i].m.u.samples.first_index, expect_first);
+        expect_first += sent[i].m.u.samples.n;
+        k++;
+    }
+    assert_int_equal(k, 5);
+    assert_int_equal(expect_first, 20u + RIG_RING_CAPACITY);
+    assert_int_equal(node.batch_first, 20u + RIG_RING_CAPACITY + 5u); /* after the gap */
+    command(3, 2, RIG_OP_GET_STATUS, NULL, 0);
+    const sent_t *st = &sent[nsent - 1];
+    assert_int_equal(st->h.type, RIG_MSG_STATUS);
+    assert_int_equal(st->m.u.status.samples_dropped, 5);
+    assert_int_equal(st->m.u.status.flags & RIG_STATUS_STREAMING, RIG_STATUS_STREAMING);
+    command(3, 3, RIG_OP_RESET_COUNTERS, NULL, 0);
+    command(3, 4, RIG_OP_GET_STATUS, NULL, 0);
+    assert_int_equal(sent[nsent - 1].m.u.status.samples_dropped, 0);
+    /* the ACKs of RESET_COUNTERS (made after the reset, as the emulator) and GET_STATUS */
+    assert_int_equal(sent[nsent - 1].m.u.status.frames_sent, 2);
+}
+
+static void test_span_limit(void **state)
+{
+    (void)state;
+    /* hours of ticks: no periodic messages in between (periods of 49 days) */
+    rig_node_config_t cfg = config();
+    cfg.status_period_ms = cfg.info_period_ms = 0xFFFFFFFFu;
+    rig_node_ops_t ops = {NULL, NULL, NULL, NULL, NULL};
+    rig_link_t link = {link_send, NULL};
+    rig_clock_t clock = {clk, HZ, NULL};
+    assert_true(rig_node_init(&node, &cfg, sensor(), ops, link, clock));
+    command(3, 1, RIG_OP_START, NULL, 0);
+    rig_node_poll(&node);
+    size_t from = nsent;
+    edges(4, 0x30000000u); /* spans 0, 0x3.., 0x6.., 0x9..: the fourth would pass 2^31 */
+    rig_node_poll(&node);
+    command(3, 2, RIG_OP_STOP, NULL, 0);
+    rig_node_poll(&node);
+    assert_int_equal(count_type(RIG_MSG_SAMPLES, from), 2);
+    size_t i = from;
+    while (sent[i].h.type != RIG_MSG_SAMPLES) {
+        i++;
+    }
+    assert_int_equal(sent[i].m.u.samples.n, 3);
+    assert_int_equal(sent[i].m.u.samples.span, 0x60000000u);
+}
+
+static void test_commands(void **state)
+{
+    (void)state;
+    rig_node_poll(&node);
+    command(3, 10, 99, NULL, 0);
+    assert_int_equal(last_ack()->result, RIG_ACK_UNKNOWN_OPCODE);
+    assert_int_equal(last_ack()->opcode, 99);
+    uint8_t three[3] = {1, 2, 3};
+    command(3, 11, RIG_OP_SET_ODR, three, 3);
+    assert_int_equal(last_ack()->result, RIG_ACK_BAD_LENGTH);
+    command_f32(12, RIG_OP_SET_ODR, NAN);
+    assert_int_equal(last_ack()->result, RIG_ACK_BAD_ARGUMENT);
+    command_f32(13, RIG_OP_SET_ODR, 1234.0f);
+    assert_int_equal(last_ack()->result, RIG_ACK_BAD_ARGUMENT);
+    command_f32(14, RIG_OP_SET_ODR, 2000.0f);
+    assert_int_equal(last_ack()->result, RIG_ACK_OK);
+    assert_true(odr_set == 2000.0f);
+    command_f32(15, RIG_OP_SET_RANGE, 20.0f); /* no set_range in this port */
+    assert_int_equal(last_ack()->result, RIG_ACK_UNSUPPORTED);
+    command_f32(16, RIG_OP_SET_SPEED, 10.0f);
+    assert_int_equal(last_ack()->result, RIG_ACK_UNSUPPORTED);
+    size_t before = nsent;
+    command(3, 17, RIG_OP_GET_INFO, NULL, 0);
+    assert_int_equal(nsent, before + 2);
+    assert_int_equal(sent[before].h.type, RIG_MSG_ACK);
+    assert_int_equal(sent[before + 1].h.type, RIG_MSG_DEVICE_INFO);
+    assert_true(sent[before + 1].m.u.device_info.odr_hz == 2000.0f);
+    before = nsent;
+    command(4, 18, RIG_OP_GET_INFO, NULL, 0); /* another node's */
+    assert_int_equal(nsent, before);
+    command(RIG_NODE_BROADCAST, 19, RIG_OP_STOP, NULL, 0);
+    assert_int_equal(nsent, before + 1);
+    assert_int_equal(last_ack()->cmd_seq, 19);
+    uint8_t extra[2] = {9, 9}; /* an opcode without arguments ignores appended bytes */
+    command(3, 20, RIG_OP_START, extra, 2);
+    assert_int_equal(last_ack()->result, RIG_ACK_OK);
+    assert_true(rig_node_streaming(&node));
+    /* garbage on the line costs nothing but its frame */
+    const uint8_t junk[] = {0x05, 0x11, 0x22, 0x00, 0xFF, 0x00};
+    rig_node_feed_uart(&node, junk, sizeof junk, now_ticks);
+    command(3, 21, RIG_OP_GET_STATUS, NULL, 0);
+    assert_int_equal(last_ack()->cmd_seq, 21);
+    assert_int_equal(node.uart_rx.counts[RIG_OK], 12); /* every command decoded, node 4's too */
+    assert_int_equal(node.uart_rx.counts[RIG_COBS] + node.uart_rx.counts[RIG_SHORT], 2);
+    assert_int_equal(node.commands, 11);
+}
+
+static void test_timesync(void **state)
+{
+    (void)state;
+    rig_node_poll(&node);
+    rig_msg_t m;
+    m.type = RIG_MSG_TIMESYNC_REQ;
+    m.u.timesync_req.host_ns = 0x0123456789ABCDEFull;
+    uint8_t buf[64], wire[80];
+    size_t len = rig_encode(&m, RIG_NODE_BROADCAST, 5, buf, sizeof buf);
+    size_t w = rig_uart_frame(buf, len, wire, sizeof wire);
+    now_ticks = 5000000u;
+    rig_node_feed_uart(&node, wire, w, 4999990u);
+    const sent_t *r = &sent[nsent - 1];
+    assert_int_equal(r->h.type, RIG_MSG_TIMESYNC_RESP);
+    assert_true(r->m.u.timesync_resp.host_ns == 0x0123456789ABCDEFull);
+    assert_int_equal(r->m.u.timesync_resp.t_rx, 4999990u);
+    assert_int_equal(r->m.u.timesync_resp.t_tx, 5000000u);
+}
+
+static void test_faults_flagged(void **state)
+{
+    (void)state;
+    command(3, 1, RIG_OP_START, NULL, 0);
+    rig_node_poll(&node);
+    size_t from = nsent;
+    edges(3, 250);
+    enc_err = true;
+    edges(1, 250);
+    enc_err = false;
+    acc_fail = true;
+    edges(1, 250); /* lost: index 4 never sent */
+    acc_fail = false;
+    edges(2, 250);
+    command(3, 2, RIG_OP_STOP, NULL, 0);
+    rig_node_poll(&node);
+    assert_int_equal(count_type(RIG_MSG_SAMPLES, from), 2);
+    size_t i = from;
+    while (sent[i].h.type != RIG_MSG_SAMPLES) {
+        i++;
+    }
+    assert_int_equal(sent[i].m.u.samples.n, 4);
+    assert_int_equal(rig_sample_get(&sent[i].m.u.samples, 3).flags, RIG_SAMPLE_ENC_ERR);
+    assert_int_equal(rig_sample_get(&sent[i].m.u.samples, 2).flags, 0);
+    while (sent[++i].h.type != RIG_MSG_SAMPLES) {
+    }
+    assert_int_equal(sent[i].m.u.samples.first_index, 5);
+    command(3, 3, RIG_OP_GET_STATUS, NULL, 0);
+    uint16_t f = sent[nsent - 1].m.u.status.flags;
+    assert_int_equal(f & (RIG_STATUS_ENCODER_FAULT | RIG_STATUS_SENSOR_FAULT),
+                     RIG_STATUS_ENCODER_FAULT | RIG_STATUS_SENSOR_FAULT);
+    command(3, 4, RIG_OP_GET_STATUS, NULL, 0); /* flags tell of faults since the last STATUS */
+    assert_int_equal(sent[nsent - 1].m.u.status.flags & (RIG_STATUS_ENCODER_FAULT | RIG_STATUS_SENSOR_FAULT), 0);
+}
+
+static void test_disc_rate(void **state)
+{
+    (void)state;
+    command(3, 1, RIG_OP_START, NULL, 0);
+    rig_node_poll(&node);
+    /* one count (2^-14 turn) per 250 us: 2 pi / 16384 / 250e-6 = 1.534 rad/s */
+    edges(400, 250);
+    rig_node_poll(&node);
+    command(3, 2, RIG_OP_GET_STATUS, NULL, 0);
+    float rate = sent[nsent - 1].m.u.status.disc_rate;
+    assert_true(fabsf(rate - 6.2831853f / 16384.0f / 250e-6f) < 1e-3f);
+}
+
+static void test_tx_errors(void **state)
+{
+    (void)state;
+    rig_node_poll(&node);
+    refuse = true;
+    command(3, 1, RIG_OP_START, NULL, 0); /* the ACK is refused: counted, its seq used */
+    edges(32, 250);
+    rig_node_poll(&node); /* and the batch */
+    refuse = false;
+    command(3, 2, RIG_OP_GET_STATUS, NULL, 0);
+    const sent_t *ack = &sent[nsent - 2], *st = &sent[nsent - 1];
+    assert_int_equal(ack->h.seq, 4); /* INFO 0, STATUS 1, lost ACK 2, lost SAMPLES 3 */
+    assert_int_equal(st->m.u.status.tx_errors, 2);
+    assert_int_equal(st->m.u.status.frames_sent, 3);
+}
+
+/* ------------------------------------------------------------------ UART link end to end */
+
+static uint8_t wire[1u << 20];
+static size_t wire_len, uart_budget;
+
+static size_t uart_write(void *ctx, const uint8_t *d, size_t n)
+{
+    (void)ctx;
+    if (n > uart_budget) {
+        n = uart_budget;
+    }
+    memcpy(wire + wire_len, d, n);
+    wire_len += n;
+    uart_budget -= n;
+    return n;
+}
+
+static size_t uart_read(void *ctx, uint8_t *d, size_t n)
+{
+    (void)ctx;
+    (void)d;
+    (void)n;
+    return 0;
+}
+
+static rig_uart_link_t ulink;
+
+static void test_uart_link(void **state)
+{
+    (void)state;
+    rig_uart_t uart = {uart_write, uart_read, NULL};
+    rig_uart_link_init(&ulink, uart);
+    rig_node_config_t cfg = config();
+    cfg.autostart = true;
+    rig_node_ops_t ops = {NULL, NULL, NULL, NULL, NULL};
+    rig_clock_t clock = {clk, HZ, NULL};
+    assert_true(rig_node_init(&node, &cfg, sensor(), ops, rig_uart_link(&ulink), clock));
+    wire_len = 0;
+    /* 3 s at 4 kHz; the UART drains 10 bytes per 1 ms poll for the first second (too slow:
+     * frames are refused whole, counted as tx_errors), then plenty */
+    for (uint32_t ms = 0; ms < 3000; ms++) {
+        edges(4, 250);
+        rig_node_poll(&node);
+        uart_budget = ms < 1000 ? 10u : 100000u;
+        rig_uart_link_drain(&ulink);
+    }
+    rig_uart_decoder_t dec;
+    rig_uart_decoder_init(&dec);
+    size_t at = 0;
+    uint32_t samples = 0, ok = 0, last_end = 0;
+    while (at < wire_len) {
+        size_t used;
+        rig_header_t h;
+        rig_msg_t m;
+        if (rig_uart_feed(&dec, wire + at, wire_len - at, &used, &h, &m) == RIG_OK) {
+            ok++;
+            if (h.type == RIG_MSG_SAMPLES) {
+                samples += m.u.samples.n;
+                last_end = m.u.samples.first_index + m.u.samples.n;
+            }
+        }
+        at += used;
+    }
+    assert_int_equal(rig_uart_rejected(&dec), 0);
+    assert_int_equal(dec.bytes_skipped, 0);
+    assert_true(node.tx_errors > 0u);
+    assert_int_equal(ok, node.frames_sent);
+    assert_int_equal(ulink.frames_refused, node.tx_errors);
+    /* whole batches lost, never parts of one: every sample not received is in a refused batch */
+    assert_int_equal(last_end, 12000u);
+    assert_true(samples < 12000u);
+    assert_int_equal((12000u - samples) % 32u, 0);
+}
+
+int main(void)
+{
+    const struct CMUnitTest tests[] = {
+        cmocka_unit_test_setup(test_boot_and_periodic, setup),
+        cmocka_unit_test_setup(test_batches, setup),
+        cmocka_unit_test_setup(test_overrun_counted, setup),
+        cmocka_unit_test_setup(test_span_limit, setup),
+        cmocka_unit_test_setup(test_commands, setup),
+        cmocka_unit_test_setup(test_timesync, setup),
+        cmocka_unit_test_setup(test_faults_flagged, setup),
+        cmocka_unit_test_setup(test_disc_rate, setup),
+        cmocka_unit_test_setup(test_tx_errors, setup),
+        cmocka_unit_test_setup(test_uart_link, setup),
+    };
+    return cmocka_run_group_tests(tests, NULL, NULL);
+}
