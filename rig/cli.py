@@ -111,16 +111,51 @@ def _progress(done: int, total: int, start: float) -> None:
     sys.stderr.flush()
 
 
+def _replay_can_log(pipeline, path: Path, start: float) -> int:
+    """python-can's own log formats (candump .log, .asc, .blf, .csv, .trc, ...) through
+    can.LogReader; frames with the same timestamp go in together."""
+    import can
+
+    from .transport.can_link import frame_flags
+
+    if not path.is_file():
+        raise UsageError(f"{path}: no such file")
+    try:
+        reader = can.LogReader(str(path))
+    except (ValueError, OSError) as e:
+        raise UsageError(f"{path}: not a log python-can reads: {e}") from e
+    t_first = None
+    batch: list = []
+    batch_t = float("nan")
+    try:
+        for m in reader:
+            if t_first is None:
+                t_first = m.timestamp
+            t = m.timestamp - t_first
+            if batch and t != batch_t:
+                pipeline.feed_can(batch, batch_t)
+                batch = []
+            batch.append((m.arbitration_id, frame_flags(m), bytes(m.data)))
+            batch_t = t
+    except Exception as e:  # a damaged log: keep what was read, say where it stopped
+        print(f"note: {path}: reading stopped: {e}", file=sys.stderr)
+    if batch:
+        pipeline.feed_can(batch, batch_t)
+    return 0
+
+
 def cmd_replay(args) -> int:
     from .capture import CaptureError, CaptureReader
     from .pipeline import Pipeline, replay_records
 
-    if not args.capture and not args.raw_uart:
-        raise UsageError("replay needs a CAPTURE or --raw-uart FILE")
+    if sum(bool(x) for x in (args.capture, args.raw_uart, args.can_log)) != 1:
+        raise UsageError("replay needs one of: a CAPTURE, --raw-uart FILE, --can-log FILE")
     pipeline = Pipeline(rerun=_rerun_sink(args))
     start = time.monotonic()
     try:
-        if args.raw_uart:
+        if args.can_log:
+            tail = _replay_can_log(pipeline, Path(args.can_log), start)
+        elif args.raw_uart:
             path = Path(args.raw_uart)
             if not path.is_file():
                 raise UsageError(f"{path}: no such file")
@@ -172,6 +207,11 @@ def _host_link(args):
         extra = {}
         if interface == "slcan":
             extra["sleep_after_open"] = 0
+        for item in args.can_arg:
+            key, eq, value = item.partition("=")
+            if not eq or not key:
+                raise UsageError(f"--can-arg {item!r}: expected KEY=VALUE")
+            extra[key] = int(value) if value.lstrip("-").isdigit() else value
         link = CanLink(interface, channel, bitrate=args.bitrate, fd=args.fd,
                        data_bitrate=args.data_bitrate, **extra)  # fmt: skip
         return link, f"CAN {link.name}"
@@ -253,6 +293,29 @@ def _print_truth_summary(pipeline, rig, args) -> None:
         Path(args.truth_json).write_text(json.dumps(cmp, indent=2) + "\n")
 
 
+# ------------------------------------------------------------------ report
+
+
+def cmd_report(args) -> int:
+    from .estimator.online import OnlineEstimator
+    from .report import report
+
+    for path in (args.capture, args.truth):
+        if not Path(path).is_file():
+            raise UsageError(f"{path}: no such file")
+    try:
+        est = OnlineEstimator(out_rate_hz=args.out_rate, turns=args.turns, model=args.model)
+        rep, text = report(args.capture, args.truth, args.plots, est)
+    except ValueError as e:
+        raise UsageError(str(e)) from e
+    print(text)
+    if args.json:
+        Path(args.json).write_text(json.dumps(rep, indent=2) + "\n")
+    if args.plots:
+        print(f"plots: {', '.join(rep['plots'])}")
+    return 0
+
+
 # ------------------------------------------------------------------ emulate
 
 
@@ -290,6 +353,66 @@ def cmd_emulate(args) -> int:
     return 0
 
 
+CTL_COMMANDS = {
+    "start": ("START", None), "stop": ("STOP", None), "info": ("GET_INFO", None),
+    "status": ("GET_STATUS", None), "reset-counters": ("RESET_COUNTERS", None),
+    "set-odr": ("SET_ODR", "Hz"), "set-range": ("SET_RANGE", "g"), "set-speed": ("SET_SPEED", "rad/s"),
+}  # fmt: skip
+
+
+def cmd_ctl(args) -> int:
+    import struct
+
+    from .emulator.motion import G
+    from .host import CommandNack, CommandTimeout, Session
+    from .pipeline import Pipeline
+    from .protocol.messages import BROADCAST_NODE, Command, Opcode
+
+    op_name, unit = CTL_COMMANDS[args.action]
+    if unit is None and args.value is not None:
+        raise UsageError(f"{args.action} takes no value")
+    if unit is not None:
+        if args.value is None:
+            raise UsageError(f"{args.action} needs a value in {unit}")
+        value = args.value * G if unit == "g" else args.value
+        cmd_args = struct.pack("<f", value)
+    else:
+        cmd_args = b""
+    link, where = _host_link(args)
+    pipeline = Pipeline()
+    session = Session(link, pipeline, status_line=False, timesync=False)
+    node = args.node if args.node is not None else BROADCAST_NODE
+    try:
+        if node == BROADCAST_NODE:  # learn who is there first: every node sends STATUS within 1 s
+            end = session.now() + args.discover
+            while session.now() < end:
+                session.poll()
+        acks = session.command(Command(node, Opcode[op_name], cmd_args), timeout=args.timeout)
+        want = {"GET_INFO": "info", "GET_STATUS": "status"}.get(op_name)
+        if want:  # the ACK comes first, then the answer itself
+            end = session.now() + args.timeout
+            seen = {a.node: getattr(pipeline.tracker.nodes[a.node], want) for a in acks}
+            while session.now() < end and any(getattr(pipeline.tracker.nodes[n], want) is seen[n] for n in seen):
+                session.poll()
+    except CommandTimeout as e:
+        print(f"rig ctl: {e} ({where})", file=sys.stderr)
+        return 4
+    except CommandNack as e:
+        print(f"rig ctl: NACK: {e}", file=sys.stderr)
+        return 3
+    finally:
+        link.close()
+    for a in acks:
+        line = {"node": a.node, "command": args.action, "result": "ok"}
+        st = pipeline.tracker.nodes[a.node]
+        if op_name == "GET_INFO" and st.info is not None:
+            line["info"] = {k: getattr(st.info, k) for k in st.info.__dataclass_fields__ if not k.startswith("_")}
+        if op_name == "GET_STATUS" and st.status is not None:
+            line["status"] = {k: getattr(st.status, k) for k in st.status.__dataclass_fields__ if not k.startswith("_")}
+        print(json.dumps(line, default=str))
+    return 0
+
+
 def cmd_screenshot(args) -> int:
     from .screenshot import screenshot
 
@@ -324,6 +447,8 @@ def _add_can(p: argparse.ArgumentParser) -> None:
     g.add_argument("--bitrate", type=int, help="nominal bit rate, bit/s")
     g.add_argument("--fd", action="store_true", help="CAN FD")
     g.add_argument("--data-bitrate", type=int, help="CAN FD data-phase bit rate, bit/s")
+    g.add_argument("--can-arg", action="append", default=[], metavar="KEY=VALUE",
+                   help="any other can.Bus keyword, e.g. host=127.0.0.1 port=29536 (socketcand); repeatable")
 
 
 def _add_rerun(p: argparse.ArgumentParser) -> None:
@@ -358,6 +483,7 @@ def build_parser() -> argparse.ArgumentParser:
     r = sub.add_parser("replay", help="decode and estimate from a capture or a raw UART dump")
     r.add_argument("capture", nargs="?", help="capture file (from rig simulate or rig run --record)")
     r.add_argument("--raw-uart", help="a raw UART byte dump instead of a capture")
+    r.add_argument("--can-log", help="a python-can log (candump .log, .asc, .blf, ...) instead of a capture")
     _add_outputs(r)
     r.add_argument("--rrd", help="save the rerun recording to this .rrd file")
     r.set_defaults(func=cmd_replay, viewer=False, connect=None, memory_limit="1GiB")
@@ -380,6 +506,17 @@ def build_parser() -> argparse.ArgumentParser:
     _add_outputs(u)
     u.set_defaults(func=cmd_run)
 
+    rp = sub.add_parser("report", help="a capture against its truth: error table, Cramér–Rao bound, plots")
+    rp.add_argument("capture", help="capture file (from rig simulate)")
+    rp.add_argument("--truth", required=True, help="truth CSV (from rig simulate --truth)")
+    rp.add_argument("--plots", help="directory for the PNG plots")
+    rp.add_argument("--json", help="write the report as JSON")
+    rp.add_argument("--turns", type=float, default=3.0, help="least-squares window, revolutions (default 3)")
+    rp.add_argument("--model", default="quadratic", choices=("const", "trend", "linear", "quad", "full", "quadratic"),
+                    help="least-squares model (default quadratic; rig/estimator/demod.py)")
+    rp.add_argument("--out-rate", type=float, default=200.0, help="output rate, Hz (default 200)")
+    rp.set_defaults(func=cmd_report)
+
     e = sub.add_parser("emulate", help="run the emulated prototype alone and print where to connect")
     e.add_argument("--link", choices=("pty", "virtual", "slcan", "socketcand"), default="pty")
     e.add_argument("--fd", action="store_true", help="CAN FD (slcan)")
@@ -389,6 +526,22 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--seed", type=int, default=0)
     e.add_argument("--duration", type=float, help="stop after this many seconds (default: Ctrl-C)")
     e.set_defaults(func=cmd_emulate)
+    c = sub.add_parser("ctl", help="send one command to the nodes and wait for the ACK",
+                       description="Exit status: 0 acknowledged, 3 refused (NACK, with the reason), "
+                       "4 no ACK within --timeout, 2 bad arguments or link.")  # fmt: skip
+    c.add_argument("action", choices=sorted(CTL_COMMANDS))
+    c.add_argument("value", type=float, nargs="?", help="set-odr: Hz; set-range: g; set-speed: rad/s")
+    cg = c.add_mutually_exclusive_group()
+    cg.add_argument("--serial", metavar="PORT", help="serial port or pyserial URL")
+    cg.add_argument("--can", metavar="INTERFACE:CHANNEL", help="python-can interface and channel")
+    c.add_argument("--baud", type=int, default=3_000_000)
+    _add_can(c)
+    c.add_argument("--node", type=int, help="node id (default: every node)")
+    c.add_argument("--timeout", type=float, default=0.5, help="seconds to wait for each ACK (default 0.5)")
+    c.add_argument("--discover", type=float, default=1.2,
+                   help="with every node: seconds to listen for nodes first (default 1.2)")
+    c.set_defaults(func=cmd_ctl)
+
     sh = sub.add_parser("screenshot", help="a PNG of a .rrd recording, from the real viewer run headless")
     sh.add_argument("rrd", help="rerun recording (.rrd)")
     sh.add_argument("--out", required=True, help="PNG to write")

@@ -179,7 +179,8 @@ def replay_records(pipeline: Pipeline, records, progress=None) -> None:
 
 ESTIMATE_COLUMNS = (
     "t,fx,fy,fz,wx,wy,wz,valid,fx_ls,fy_ls,fz_ls,fx_4p,fy_4p,fz_4p,sigma_fx,sigma_fy,sigma_fz,"
-    "dc_x,dc_y,dc_z,rate_x,rate_y,rate_z"
+    "dc_x,dc_y,dc_z,rate_x,rate_y,rate_z,wx_inc,wy_inc,wz_inc,qw,qx,qy,qz,err_x,err_y,err_z,"
+    "noise_x,noise_y,noise_z,cov_fxy,cov_fyz,cov_fzx"
 )
 METHODS = ("ls", "four-point")
 
@@ -191,8 +192,8 @@ def write_estimates_csv(path, e: Estimates, method: str = "ls") -> None:
     primary = e.f if method == "ls" else e.f4
     valid = e.valid & np.all(np.isfinite(primary), axis=1)
     table = np.column_stack([e.t, primary, e.w, valid.astype(np.float64), e.f, e.f4, e.f_sigma,
-                             e.dc, e.disc_rate])  # fmt: skip
-    fmt = ["%.6f"] + ["%.7g"] * 6 + ["%d"] + ["%.7g"] * 15
+                             e.dc, e.disc_rate, e.w_inc, e.q, e.err, e.noise, e.f_cov])  # fmt: skip
+    fmt = ["%.6f"] + ["%.7g"] * 6 + ["%d"] + ["%.7g"] * 15 + ["%.7g"] * 3 + ["%.9f"] * 4 + ["%.7g"] * 9
     np.savetxt(path, table, delimiter=",", header=ESTIMATE_COLUMNS, comments="", fmt=fmt)
 
 
@@ -212,4 +213,6 @@ def read_estimates_csv(path) -> Estimates:
         t=tab[:, 0], f=cols("fx_ls", "fy_ls", "fz_ls"), f_sigma=cols("sigma_fx", "sigma_fy", "sigma_fz"),
         f4=cols("fx_4p", "fy_4p", "fz_4p"), w=cols("wx", "wy", "wz"), valid=tab[:, col["valid"]] > 0.5,
         dc=cols("dc_x", "dc_y", "dc_z"), disc_rate=cols("rate_x", "rate_y", "rate_z"),
+        w_inc=cols("wx_inc", "wy_inc", "wz_inc"), q=cols("qw", "qx", "qy", "qz"), err=cols("err_x", "err_y", "err_z"),
+        noise=cols("noise_x", "noise_y", "noise_z"), f_cov=cols("cov_fxy", "cov_fyz", "cov_fzx"),
     )  # fmt: skip

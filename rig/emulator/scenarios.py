@@ -214,3 +214,13 @@ def lookup(name: str) -> tuple[Motion, RigConfig | None]:
 
 def scenario(name: str) -> Motion:
     return lookup(name)[0]
+
+
+def _paper_static(arg: str) -> Motion:
+    return _static(arg)
+
+
+SCENARIOS["paper-static"] = Scenario(_paper_static, "at rest (static:ROLL,PITCH[,YAW] arguments), with the "
+                                     "paper's rig: Table 1 sensors, 100 rad/s, four samples a turn", paper_rig)
+SCENARIOS["paper-ratetable"] = Scenario(_ratetable, "rate table (ratetable arguments) with the paper's rig",
+                                        paper_rig)

@@ -2,8 +2,32 @@
 
 Samples arrive per node in host time. Each update appends them to a bounded
 per-node buffer, then computes every output-grid time whose windows are
-complete on every disc, so output depends only on the samples, never on how
-they were chunked. Memory is bounded by `history_s` per node.
+complete on every disc. Every output row is a function of the samples alone:
+window sums are taken per window (`demod._window_sums`), local time origins
+sit on a fixed grid, and the running state (rest calibration, incremental
+rate, attitude) is advanced over rows in grid order with fixed association
+(`_Attitude`), so the output does not depend on how the input was chunked.
+Memory is bounded by `history_s` per node plus a few seconds of row history.
+
+Live mode: a disc whose data lags the others by more than `max_latency_s`
+(a gap, a silent node) no longer holds the output back; rows it cannot
+cover carry NaN from it and are marked invalid, as are rows whose windows
+hold a gap, a flagged sample (saturation, encoder error) or a stalled disc.
+
+Per row the estimator gives (seed-method.md, "beyond the paper" where marked):
+
+* `f`   least squares per disc, fused per body axis by inverse variance,
+  with the fused 3x3 covariance (`f_cov`; the in-plane pair of one disc is
+  correlated, so off-diagonal terms exist);
+* `f4`  the paper's four-point method, the two discs averaged;
+* `dc`, `err`  each disc's DC term and its sensor-error estimate
+  dc + r w^2 (bias + drift, plus -2 r w W while the body turns);
+* `w`   the absolute gyro-free rate with the kinematic cross terms and
+  zero-rate updates at every detected still period (beyond the paper);
+* `w_inc` the paper's incremental rate, dW = -ds / (2 r w), from the
+  four-point sums, referenced once at the first still period;
+* `q`   attitude (body to level frame, w x y z) integrated from `w`,
+  levelled from gravity at the first still period, yaw 0 there.
 """
 
 from __future__ import annotations
@@ -15,12 +39,13 @@ import numpy as np
 
 from ..nodes import NodeSamples
 from ..protocol.messages import DeviceInfo
-from .demod import four_point, least_squares, unwrap
+from .demod import TWO_PI, FourPointResult, _window_sums, four_point, least_squares, unwrap_turns
 
 # Body axis -> the (disc axis, component) pairs that see it. Disc about Z sees
 # (X, Y) as (f1, f2); about X sees (Y, Z); about Y sees (Z, X).
 IN_PLANE = {2: (0, 1), 0: (1, 2), 1: (2, 0)}
 AXIS_NAMES = ("x", "y", "z")
+SCAN = 64  # attitude increments combined per group, with a fixed association
 
 
 @dataclass
@@ -31,10 +56,24 @@ class Estimates:
     f: np.ndarray  # (k, 3) least squares, fused
     f_sigma: np.ndarray  # (k, 3) 1-sigma of the fused value
     f4: np.ndarray  # (k, 3) four-point, fused
-    w: np.ndarray  # (k, 3) gyro-free body rate, rad/s (NaN until calibrated)
+    w: np.ndarray  # (k, 3) gyro-free body rate, absolute, rad/s (NaN until calibrated)
     valid: np.ndarray  # (k,) bool
     dc: np.ndarray  # (k, 3) DC term per disc, in disc order of axis X, Y, Z
     disc_rate: np.ndarray  # (k, 3) encoder disc rate per disc axis
+    w_inc: np.ndarray | None = None  # (k, 3) the paper's incremental rate
+    q: np.ndarray | None = None  # (k, 4) attitude quaternion w, x, y, z (body -> level)
+    err: np.ndarray | None = None  # (k, 3) sensor-error estimate per disc: dc + r w^2
+    noise: np.ndarray | None = None  # (k, 3) per-disc residual std of the least-squares fit
+    f_cov: np.ndarray | None = None  # (k, 3) fused covariances xy, yz, zx
+    h: np.ndarray | None = None  # (k, 3, 2) per disc (H^T H)^-1 diagonal of (f1, f2): the CRB / sigma^2
+    f4n: np.ndarray | None = None  # (k, 3) four-point, nearest estimate (each value one of the paper's)
+
+    def __post_init__(self) -> None:
+        k = len(self.t)
+        for name, shape in (("w_inc", (k, 3)), ("q", (k, 4)), ("err", (k, 3)), ("noise", (k, 3)),
+                            ("f_cov", (k, 3)), ("h", (k, 3, 2)), ("f4n", (k, 3))):  # fmt: skip
+            if getattr(self, name) is None:
+                setattr(self, name, np.full(shape, np.nan))
 
     @staticmethod
     def empty() -> Estimates:
@@ -53,6 +92,41 @@ class Estimates:
 
 
 @dataclass
+class _Cal:
+    """Rest calibrations of one disc: the effective bias b in dc = b - k (w + W)^2."""
+
+    t: list = field(default_factory=list)  # times of the still periods (their ends)
+    b: list = field(default_factory=list)
+    noise: float = float("nan")  # sample noise std measured at the last still period
+    # Paper's incremental rate: reference sum, and the running state after the last crossing.
+    s_ref: float = float("nan")
+    wd_ref: float = float("nan")
+    k_last: int | None = None  # last crossing index integrated
+    s_last: float = float("nan")
+    wd_last: float = float("nan")
+    w_inc: float = 0.0
+    inc_t: np.ndarray = field(default_factory=lambda: np.zeros(0))  # recent increments (t, W)
+    inc_w: np.ndarray = field(default_factory=lambda: np.zeros(0))
+
+    def add(self, t: float, b: float, span_s: float) -> None:
+        self.t.append(t)
+        self.b.append(b)
+        # Keep the newest and the newest at least span_s older (the drift slope's base).
+        old = [i for i, ti in enumerate(self.t) if t - ti >= span_s]
+        if old:
+            del self.t[:old[-1]], self.b[:old[-1]]
+
+    def bias(self, t: np.ndarray, drift: str, span_s: float) -> np.ndarray:
+        if not self.b:
+            return np.full(len(t), np.nan)
+        b = np.full(len(t), self.b[-1])
+        if drift == "linear" and self.t[-1] - self.t[0] >= span_s:
+            slope = (self.b[-1] - self.b[0]) / (self.t[-1] - self.t[0])
+            b = b + slope * (t - self.t[-1])
+        return b
+
+
+@dataclass
 class _DiscBuffer:
     info: DeviceInfo
     segment: int
@@ -61,9 +135,14 @@ class _DiscBuffer:
     a: np.ndarray = field(default_factory=lambda: np.zeros(0))
     bad: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))
     rate: float = float("nan")
-    a_ref: float | None = None  # fixed offset for the running sums: same result however chunked
-    rest_bias: float = float("nan")  # bias from the rest calibration
-    rest_acc: list = field(default_factory=list)
+    a_ref: float | None = None  # fixed offset for the sums: same result however chunked
+    last_angle: float | None = None  # the newest raw encoder angle and its whole turns
+    last_turns: int = 0
+    cal: _Cal = field(default_factory=_Cal)
+    fp_t: np.ndarray = field(default_factory=lambda: np.zeros(0))  # recent four-point sums (t, s, wd)
+    fp_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    fp_wd: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    fp_k: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
 
     def angle_offset(self, rate: np.ndarray) -> np.ndarray:
         """Sensitive-axis angle minus encoder angle, at the instant a value describes.
@@ -74,6 +153,16 @@ class _DiscBuffer:
         i = self.info
         return i.mount_angle_rad + rate * (i.encoder_latency_s - i.filter_delay_s)
 
+    @property
+    def k_eff(self) -> float:
+        """The radius the DC term sees: r cos(mount) cos(tilt)."""
+        i = self.info
+        return i.radius_m * math.cos(i.mount_angle_rad) * math.cos(i.tilt_rad)
+
+    @property
+    def max_gap_s(self) -> float:
+        return 3.0 / self.info.odr_hz
+
 
 def _rotate(a: np.ndarray, b: np.ndarray, delta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Coefficients fitted against the encoder angle -> against the sensitive axis angle."""
@@ -81,17 +170,126 @@ def _rotate(a: np.ndarray, b: np.ndarray, delta: np.ndarray) -> tuple[np.ndarray
     return a * c - b * s, a * s + b * c
 
 
+def qmul(p: np.ndarray, q: np.ndarray) -> np.ndarray:
+    """Hamilton product of quaternions (..., 4), w x y z."""
+    pw, px, py, pz = np.moveaxis(p, -1, 0)
+    qw, qx, qy, qz = np.moveaxis(q, -1, 0)
+    return np.stack([pw * qw - px * qx - py * qy - pz * qz, pw * qx + px * qw + py * qz - pz * qy,
+                     pw * qy - px * qz + py * qw + pz * qx, pw * qz + px * qy - py * qx + pz * qw],
+                    axis=-1)  # fmt: skip
+
+
+def rotvec_quat(v: np.ndarray) -> np.ndarray:
+    """exp of a rotation vector (..., 3) as a unit quaternion."""
+    ang = np.linalg.norm(v, axis=-1)
+    half = 0.5 * ang
+    k = np.where(ang > 1e-12, np.sin(half) / np.maximum(ang, 1e-300), 0.5)
+    return np.concatenate([np.cos(half)[..., None], v * k[..., None]], axis=-1)
+
+
+def level_quat(f: np.ndarray) -> np.ndarray:
+    """Attitude (yaw 0) of a body at rest whose specific force is f (points up)."""
+    fx, fy, fz = f
+    roll = math.atan2(fy, fz)
+    pitch = math.atan2(-fx, math.hypot(fy, fz))
+    qr = np.array([math.cos(roll / 2), math.sin(roll / 2), 0.0, 0.0])
+    qp = np.array([math.cos(pitch / 2), 0.0, math.sin(pitch / 2), 0.0])
+    return qmul(qp, qr)
+
+
+def _prefix(x: np.ndarray) -> np.ndarray:
+    """Prefix products x0 x1 ... xj of up to SCAN quaternions, with one fixed association
+    (Hillis-Steele): element j depends only on elements 0..j."""
+    x = x.copy()
+    d = 1
+    while d < SCAN:
+        if d < len(x):
+            x[d:] = qmul(x[:-d], x[d:])
+        d *= 2
+    return x
+
+
+@dataclass
+class _Attitude:
+    """q at grid row k = q0 * prod of increments of rows k0+1..k, in groups of SCAN rows."""
+
+    q_group: np.ndarray | None = None  # attitude before the current group's increments
+    pending: np.ndarray = field(default_factory=lambda: np.zeros((0, 4)))
+    w_prev: np.ndarray | None = None
+
+    def start(self, q0: np.ndarray, w0: np.ndarray) -> None:
+        self.q_group, self.pending, self.w_prev = q0, np.zeros((0, 4)), w0
+
+    def advance(self, w: np.ndarray, dt: float) -> np.ndarray:
+        """Attitude after each row of w (rows in order, each dt after the last)."""
+        if self.q_group is None or len(w) == 0:
+            return np.full((len(w), 4), np.nan)
+        w_all = np.vstack((self.w_prev[None, :], w))
+        mid = 0.5 * (w_all[1:] + w_all[:-1])  # trapezoidal rate over each step
+        mid = np.where(np.isfinite(mid), mid, 0.0)  # no rate, no turn (the row is marked)
+        inc = rotvec_quat(mid * dt)
+        self.w_prev = np.where(np.isfinite(w[-1]), w[-1], self.w_prev)
+        out = np.zeros((len(w), 4))
+        i = 0
+        while i < len(inc):
+            take = min(SCAN - len(self.pending), len(inc) - i)
+            n0 = len(self.pending)
+            self.pending = np.vstack((self.pending, inc[i:i + take]))
+            q = qmul(self.q_group, _prefix(self.pending))
+            out[i:i + take] = q[n0:]
+            if len(self.pending) == SCAN:
+                qg = q[-1]
+                self.q_group, self.pending = qg / np.linalg.norm(qg), np.zeros((0, 4))
+            i += take
+        return out / np.linalg.norm(out, axis=1, keepdims=True)
+
+
 class OnlineEstimator:
-    def __init__(self, out_rate_hz: float = 200.0, turns: float = 2.0, trend: bool = True,
-                 history_s: float = 0.5, rest_s: float = 1.0):
+    """See the module docstring. Defaults chosen from measurements (README, "Estimator performance").
+
+    turns, model      least-squares window (whole revolutions) and model (demod.least_squares)
+    out_rate_hz       output grid
+    rest_s            length of a still period for a rest calibration
+    still_f, still_w  stillness: std over rest_s of each fused axis (m/s^2) and of each DC
+                      term expressed as rate (rad/s), above the noise
+    zaru              re-calibrate the rate at every later still period (zero-rate update)
+    zaru_max_w        ... only while every |W| estimate is below this (a steady turn about
+                      gravity looks still to accelerometers)
+    drift             "linear": extrapolate the bias along the slope between calibrations at
+                      least drift_span_s apart; "hold": the last calibration's bias
+    max_latency_s     live: how far one disc may lag before the others go on without it
+    stall_rate        disc rate (rad/s) below which a disc counts as stalled
+    fp_interp         four-point onto the grid: "linear" between its estimates, or "nearest"
+    """
+
+    def __init__(self, out_rate_hz: float = 200.0, turns: float = 3.0, trend: bool = True,
+                 history_s: float = 1.0, rest_s: float = 1.0, model: str | None = "quadratic",
+                 still_f: float = 0.02, still_w: float = 0.005, zaru: bool = True,
+                 zaru_max_w: float = 0.2, drift: str = "linear", max_latency_s: float = 0.5,
+                 stall_rate: float = 10.0, fp_interp: str = "linear", drift_span_s: float = 5.0):
         self.dt_out = 1.0 / out_rate_hz
         self.turns = turns
-        self.trend = trend
+        self.model = model or ("trend" if trend else "const")
         self.history_s = history_s
-        self.rest_s = rest_s  # the first rest_s of output calibrate the rate (body at rest)
+        self.rest_s = rest_s
+        self.still_f, self.still_w = still_f, still_w
+        self.zaru, self.zaru_max_w, self.drift = zaru, zaru_max_w, drift
+        self.drift_span_s = drift_span_s
+        self.max_latency_s = max_latency_s
+        self.stall_rate = stall_rate
+        if fp_interp not in ("linear", "nearest"):
+            raise ValueError("fp_interp: linear or nearest")
+        self.fp_interp = fp_interp
         self.discs: dict[int, _DiscBuffer] = {}  # by disc axis
         self.next_k: int | None = None  # next grid index to output
         self.t_first: float | None = None
+        self.n_rest = max(int(round(rest_s * out_rate_hz)), 4)
+        self.rows: dict[str, np.ndarray] = {}  # the last n_rest rows, for stillness
+        self.still_until = -math.inf  # end of the last still period used
+        self.attitude = _Attitude()
+        self._pending_att: tuple | None = None
+
+    # ------------------------------------------------------------ input
 
     def add(self, ns: NodeSamples, info: DeviceInfo) -> None:
         axis = info.disc_axis
@@ -103,9 +301,11 @@ class OnlineEstimator:
             return
         if buf.a_ref is None:
             buf.a_ref = float(ns.accel[0])
-        prev = (buf.phase[-1], buf.t[-1]) if len(buf.t) else (None, None)
+        prev_t = float(buf.t[-1]) if len(buf.t) else None
         hint = buf.rate if math.isfinite(buf.rate) else None
-        phase = unwrap(ns.angle, ns.t, prev[0], prev[1], hint)
+        turns = unwrap_turns(ns.angle, ns.t, buf.last_angle, buf.last_turns, prev_t, hint)
+        buf.last_angle, buf.last_turns = float(ns.angle[-1]), int(turns[-1])
+        phase = ns.angle + TWO_PI * turns
         buf.phase = np.concatenate((buf.phase, phase))
         buf.t = np.concatenate((buf.t, ns.t))
         buf.a = np.concatenate((buf.a, ns.accel))
@@ -116,15 +316,32 @@ class OnlineEstimator:
         if self.t_first is None:
             self.t_first = float(ns.t[0])
 
+    def _need_s(self, buf: _DiscBuffer) -> float:
+        # LS needs half a window after t; four-point's newest estimate of a
+        # component can be 3/4 turn old, and its interpolation needs two samples
+        # past the crossing: wait for whichever is later.
+        return self._need_rad(buf) / buf.rate + max(buf.info.filter_delay_s, 0.0)
+
+    def _need_rad(self, buf: _DiscBuffer) -> float:
+        per_sample = buf.rate / buf.info.odr_hz  # rad between samples
+        return max(1.05 * math.pi * self.turns, 1.55 * math.pi + 2.5 * per_sample)
+
     def _ready_until(self) -> float:
-        ends = []
-        for buf in self.discs.values():
-            if len(buf.t) < 8 or not math.isfinite(buf.rate) or buf.rate <= 0:
-                return -math.inf
-            # LS needs half a window after t; four-point's newest estimate of a
-            # component can be 3/4 turn old: wait for whichever is later.
-            ends.append(buf.t[-1] - max(1.05 * math.pi * self.turns, 1.6 * math.pi) / buf.rate)
-        return min(ends) if len(ends) == 3 else -math.inf
+        ends = {}
+        for axis, buf in self.discs.items():
+            if len(buf.t) < 8 or not math.isfinite(buf.rate):
+                continue
+            rate_ok = buf.rate >= self.stall_rate
+            ends[axis] = buf.t[-1] - (self._need_s(buf) if rate_ok else 0.0)
+        if not ends:
+            return -math.inf
+        newest = max(ends.values())
+        if len(ends) < 3 and newest - (self.t_first or newest) < self.max_latency_s:
+            return -math.inf  # still waiting for every disc to appear
+        current = [e for e in ends.values() if e >= newest - self.max_latency_s]
+        return min(current)
+
+    # ------------------------------------------------------------ output
 
     def update(self, min_rows: int = 1) -> Estimates:
         """Every grid time that became computable since the last update (if >= min_rows)."""
@@ -132,8 +349,9 @@ class OnlineEstimator:
         if not math.isfinite(t_ready):
             return Estimates.empty()
         if self.next_k is None:
-            t_start = max(buf.t[0] + math.pi * self.turns / buf.rate for buf in self.discs.values())
-            self.next_k = math.ceil(t_start / self.dt_out)
+            starts = [buf.t[0] + self._need_rad(buf) / buf.rate for buf in self.discs.values()
+                      if len(buf.t) and math.isfinite(buf.rate) and buf.rate > 0]  # fmt: skip
+            self.next_k = math.ceil(min(starts) / self.dt_out)
         k_end = math.floor(t_ready / self.dt_out)
         if k_end - self.next_k + 1 < max(min_rows, 1):
             return Estimates.empty()
@@ -143,75 +361,351 @@ class OnlineEstimator:
         self._trim(t_out[-1])
         return est
 
+    def _disc_terms(self, buf: _DiscBuffer, t_out: np.ndarray) -> dict:
+        margin = 2.5 * self._need_rad(buf) / max(buf.rate, self.stall_rate) + 0.01
+        i0, i1 = np.searchsorted(buf.t, [t_out[0] - margin, t_out[-1] + margin])
+        t, ph, a, bad = buf.t[i0:i1], buf.phase[i0:i1], buf.a[i0:i1] - buf.a_ref, buf.bad[i0:i1]
+        k = len(t_out)
+        info = buf.info
+        ls = least_squares(t, ph, a, bad, t_out, self.turns, model=self.model,
+                           max_gap_s=buf.max_gap_s, t_shift=info.filter_delay_s)  # fmt: skip
+        ok = ls.valid & (ls.rate >= self.stall_rate)
+        delta = buf.angle_offset(ls.rate)
+        ct = math.cos(info.tilt_rad)
+        f1, f2 = _rotate(ls.f1, ls.f2, delta)
+        f1, f2 = f1 / ct, f2 / ct
+        # Covariance of the rotated pair: R C R^T with C = [[v1, c12], [c12, v2]].
+        cd, sd = np.cos(delta), np.sin(delta)
+        v1, v2, c12 = ls.var_f1, ls.var_f2, ls.cov_f12
+        r11 = (cd * cd * v1 - 2 * cd * sd * c12 + sd * sd * v2) / ct**2
+        r22 = (sd * sd * v1 + 2 * cd * sd * c12 + cd * cd * v2) / ct**2
+        r12 = (cd * sd * (v1 - v2) + (cd * cd - sd * sd) * c12) / ct**2
+        fp = four_point(t, ph, a, bad, max_gap_s=buf.max_gap_s) if len(t) >= 8 else None
+        p4 = [np.full(k, np.nan), np.full(k, np.nan)]
+        p4n = [np.full(k, np.nan), np.full(k, np.nan)]
+        if fp is not None:
+            for c in (0, 1):
+                sel = (fp.component == c) & fp.valid
+                p4[c] = _interp(t_out, fp.t[sel] - info.filter_delay_s, fp.value[sel], self.fp_interp)
+                p4n[c] = _interp(t_out, fp.t[sel] - info.filter_delay_s, fp.value[sel], "nearest")
+        q1, q2 = _rotate(p4[0], p4[1], delta)
+        n1, n2 = _rotate(p4n[0], p4n[1], delta)
+        nan_bad = np.where(ok, 1.0, np.nan)
+        return {
+            "f": (f1 * nan_bad, f2 * nan_bad), "var": (r11, r22), "cov": r12,
+            "f4": (q1 / ct, q2 / ct), "f4n": (n1 / ct, n2 / ct), "ok": ok, "dc": (ls.dc + buf.a_ref) * nan_bad,
+            "rate": ls.rate, "sigma": ls.sigma, "sd_dc": np.sqrt(ls.var_dc),
+            "h": (ls.h_f1 / ct**2, ls.h_f2 / ct**2), "fp": fp,
+        }
+
     def _compute(self, t_out: np.ndarray) -> Estimates:
         k = len(t_out)
-        f_parts: list[list] = [[], [], []]  # per body axis: (value, var)
+        nan3 = np.full((k, 3), np.nan)
+        f_parts: list[list] = [[], [], []]  # per body axis: (value, var, disc, slot)
         f4_parts: list[list] = [[], [], []]
+        f4n_parts: list[list] = [[], [], []]
         valid = np.ones(k, dtype=bool)
-        dc = np.full((k, 3), np.nan)
-        disc_rate = np.full((k, 3), np.nan)
-        w = np.full((k, 3), np.nan)
-        for axis, buf in self.discs.items():
-            # Only the samples these outputs can touch: cost follows new data, not history.
-            margin = 2.5 * math.pi * self.turns / buf.rate + 0.01
-            i0, i1 = np.searchsorted(buf.t, [t_out[0] - margin, t_out[-1] + margin])
-            t, ph, a, bad = buf.t[i0:i1], buf.phase[i0:i1], buf.a[i0:i1] - buf.a_ref, buf.bad[i0:i1]
-            ls = least_squares(t, ph, a, bad, t_out, self.turns, self.trend)
-            fp = four_point(t, ph, a, bad)
-            delta = buf.angle_offset(ls.rate)
-            f1, f2 = _rotate(ls.f1, ls.f2, delta)
+        dc, disc_rate, noise, h = nan3.copy(), nan3.copy(), nan3.copy(), np.full((k, 3, 2), np.nan)
+        terms = {}
+        for axis in range(3):
+            buf = self.discs.get(axis)
+            if buf is None or len(buf.t) < 8:
+                valid[:] = False
+                continue
+            d = terms[axis] = self._disc_terms(buf, t_out)
             e1, e2 = IN_PLANE[axis]
-            f_parts[e1].append((f1, ls.var_f1))
-            f_parts[e2].append((f2, ls.var_f2))
-            p4 = [_interp(t_out, fp.t[(fp.component == c) & fp.valid],
-                          fp.value[(fp.component == c) & fp.valid]) for c in (0, 1)]  # fmt: skip
-            q1, q2 = _rotate(p4[0], p4[1], delta)
-            f4_parts[e1].append(q1)
-            f4_parts[e2].append(q2)
-            valid &= ls.valid
-            dc[:, axis] = ls.dc + buf.a_ref
-            disc_rate[:, axis] = ls.rate
-            w[:, axis] = self._rate(buf, t_out, dc[:, axis], ls.rate, ls.valid)
-        f = np.full((k, 3), np.nan)
-        f_sigma = np.full((k, 3), np.nan)
-        f4 = np.full((k, 3), np.nan)
+            f_parts[e1].append((d["f"][0], d["var"][0], axis, 0))
+            f_parts[e2].append((d["f"][1], d["var"][1], axis, 1))
+            f4_parts[e1].append(d["f4"][0])
+            f4_parts[e2].append(d["f4"][1])
+            f4n_parts[e1].append(d["f4n"][0])
+            f4n_parts[e2].append(d["f4n"][1])
+            valid &= d["ok"]
+            dc[:, axis], disc_rate[:, axis], noise[:, axis] = d["dc"], d["rate"], d["sigma"]
+            h[:, axis, 0], h[:, axis, 1] = d["h"]
+        f, f_sigma, f4 = nan3.copy(), nan3.copy(), nan3.copy()
+        f4n = _mean_finite(f4n_parts, k)
+        # Stillness and calibration on the equal-weight mean (needs no noise model), then
+        # each row is weighted by the noise measured at the last still period before it
+        # (steadier than one window's residual), or by its window's residual before any.
+        f_eq = _mean_finite([[v for v, *_ in parts] for parts in f_parts], k)
+        sd_eq = np.sqrt(_mean_finite([[var for _, var, *_ in parts] for parts in f_parts], k) / 2)
+        valid_eq = valid & np.all(np.isfinite(f_eq), axis=1)
+        for axis, d in terms.items():
+            self._collect_sums(self.discs[axis], t_out, d["fp"])
+        states = [(-math.inf, self._cal_state())]
+        for t_cal in self._calibrate(t_out, terms, f_eq, valid_eq, np.max(sd_eq, axis=1)):
+            states.append((t_cal, self._cal_state()))
+        scale = np.ones((k, 3))
+        for i, (t_from, state) in enumerate(states):
+            t_to = states[i + 1][0] if i + 1 < len(states) else math.inf
+            rows = (t_out >= t_from) & (t_out < t_to)
+            for axis, cal in state.items():
+                if axis in terms and math.isfinite(cal.noise):
+                    s2 = terms[axis]["sigma"][rows] ** 2
+                    scale[rows, axis] = cal.noise**2 / np.where(s2 > 0, s2, np.nan)
+        for parts in f_parts:
+            for j, (v, var, axis, slot) in enumerate(parts):
+                parts[j] = (v, var * scale[:, axis], axis, slot)
+        for axis in terms:
+            terms[axis]["cov"] = terms[axis]["cov"] * scale[:, axis]
+        weights: dict[tuple[int, int], np.ndarray] = {}
         for body in range(3):
-            vals = np.stack([v for v, _ in f_parts[body]])
-            wts = 1.0 / np.stack([var for _, var in f_parts[body]])
-            f[:, body] = np.sum(vals * wts, axis=0) / np.sum(wts, axis=0)
-            f_sigma[:, body] = np.sqrt(1.0 / np.sum(wts, axis=0))
-            f4[:, body] = np.mean(np.stack(f4_parts[body]), axis=0)
+            if not f_parts[body]:
+                continue
+            vals = np.stack([v for v, *_ in f_parts[body]])
+            wts = 1.0 / np.stack([var for _, var, *_ in f_parts[body]])
+            use = np.isfinite(vals) & np.isfinite(wts)
+            wts = np.where(use, wts, 0.0)
+            tot = np.sum(wts, axis=0)
+            with np.errstate(invalid="ignore", divide="ignore"):
+                f[:, body] = np.sum(np.where(use, vals, 0.0) * wts, axis=0) / tot
+                f_sigma[:, body] = np.sqrt(1.0 / tot)
+                for (_, _, axis, slot), wt in zip(f_parts[body], wts, strict=True):
+                    weights[(axis, slot)] = wt / tot
+            f4s = np.stack(f4_parts[body])
+            fin = np.isfinite(f4s)
+            with np.errstate(invalid="ignore", divide="ignore"):
+                f4[:, body] = np.sum(np.where(fin, f4s, 0.0), axis=0) / np.sum(fin, axis=0)
+        # Fused covariance: one disc's pair (f1, f2) feeds two body axes.
+        f_cov = nan3.copy()
+        for j, (b1, b2) in enumerate(((0, 1), (1, 2), (2, 0))):
+            axis = next(a for a, pair in IN_PLANE.items() if set(pair) == {b1, b2})
+            if axis in terms:
+                e1, _ = IN_PLANE[axis]
+                w1 = weights.get((axis, 0))
+                w2 = weights.get((axis, 1))
+                if w1 is not None and w2 is not None:
+                    f_cov[:, j] = w1 * w2 * terms[axis]["cov"]
         valid &= np.all(np.isfinite(f), axis=1)
-        return Estimates(t_out, f, f_sigma, f4, w, valid, dc, disc_rate)
+        w, w_inc, err = self._rates(t_out, terms, f, states)
+        q = self._attitude(t_out, w, f, valid)
+        return Estimates(t_out, f, f_sigma, f4, w, valid, dc, disc_rate, w_inc, q, err, noise, f_cov, h, f4n)
 
-    def _rate(self, buf: _DiscBuffer, t_out, dc, rate, ok) -> np.ndarray:
-        """Gyro-free rate about the disc axis from the absolute centripetal term.
+    # ------------------------------------------------------------ gyro-free rate
 
-        dc = b - r (w_disc + W)^2, with b from a rest calibration at the start
-        (W = 0 there), so W = sqrt((b - dc) / r) - w_disc.
+    def _corrected_dc(self, buf: _DiscBuffer, dc: np.ndarray, w: np.ndarray, f: np.ndarray) -> np.ndarray:
+        """dc minus everything but b - k (w_disc + W_n)^2: the in-plane rate term
+        k (W1^2 + W2^2) / 2 (from W x (W x rho)) and a tilted axis' share of f_n."""
+        axis = buf.info.disc_axis
+        e1, e2 = IN_PLANE[axis]
+        w1 = np.where(np.isfinite(w[:, e1]), w[:, e1], 0.0)
+        w2 = np.where(np.isfinite(w[:, e2]), w[:, e2], 0.0)
+        out = dc + buf.k_eff * 0.5 * (w1 * w1 + w2 * w2)
+        if buf.info.tilt_rad:
+            out = out - math.sin(buf.info.tilt_rad) * f[:, axis]
+        return out
+
+    def _rates(self, t_out, terms, f, states):
+        k = len(t_out)
+        w = np.full((k, 3), np.nan)
+        err = np.full((k, 3), np.nan)
+        for axis, d in terms.items():
+            buf = self.discs[axis]
+            err[:, axis] = d["dc"] + buf.k_eff * d["rate"] ** 2
+        # Each row uses the calibrations made up to its own time, whichever block made them.
+        bias = np.full((k, 3), np.nan)
+        for i, (t_from, state) in enumerate(states):
+            t_to = states[i + 1][0] if i + 1 < len(states) else math.inf
+            rows = (t_out >= t_from) & (t_out < t_to)
+            for axis, cal in state.items():
+                bias[rows, axis] = cal.bias(t_out[rows], self.drift, self.drift_span_s)
+        for _ in range(2):  # cross terms from the other discs' rates
+            w_new = np.full((k, 3), np.nan)
+            for axis, d in terms.items():
+                buf = self.discs[axis]
+                b = bias[:, axis]
+                x = b - self._corrected_dc(buf, d["dc"], w, f)
+                with np.errstate(invalid="ignore"):
+                    w_new[:, axis] = np.sqrt(np.maximum(x, 0.0) / buf.k_eff) - d["rate"]
+            w = w_new
+        w_inc = np.full((k, 3), np.nan)
+        for axis in terms:
+            w_inc[:, axis] = self._incremental(self.discs[axis], t_out)
+        return w, w_inc, err
+
+    def _cal_state(self) -> dict[int, _Cal]:
+        return {a: _Cal(list(buf.cal.t), list(buf.cal.b), buf.cal.noise) for a, buf in self.discs.items()}
+
+    def _calibrate(self, t_out, terms, f, valid, f_noise) -> list[float]:
+        """Detect still periods (rest_s long) and calibrate each disc's bias there.
+
+        Still: over the period every fused axis and every disc's DC term stay
+        within their thresholds above the noise. The first still period
+        calibrates; later ones (zero-rate updates) only while |W| is small.
         """
-        r = buf.info.radius_m
-        if not math.isfinite(buf.rest_bias):
-            limit = (self.t_first or 0.0) + self.rest_s
-            cal = ok & (t_out < limit)
-            buf.rest_acc.extend((dc[cal] + r * rate[cal] ** 2).tolist())
-            if len(buf.rest_acc) >= 10 and t_out[-1] >= limit:
-                buf.rest_bias = float(np.mean(buf.rest_acc))
-                buf.rest_acc = []
-            return np.full(len(t_out), np.nan)
-        return np.sqrt(np.maximum(buf.rest_bias - dc, 0.0) / r) - rate
+        k = len(t_out)
+        x = np.full((k, 3), np.nan)  # b estimate per disc if W were 0 (in-plane terms: none at rest)
+        sd = np.full((k, 10), np.nan)  # noise of each DC term, of the fused f, sample variance, disc rate
+        for axis, d in terms.items():
+            buf = self.discs[axis]
+            x[:, axis] = self._corrected_dc(buf, d["dc"], np.zeros((k, 3)), f) + buf.k_eff * d["rate"] ** 2
+            sd[:, axis] = d["sd_dc"]
+            sd[:, 4 + axis] = d["sigma"] ** 2
+            sd[:, 7 + axis] = d["rate"]
+        sd[:, 3] = f_noise
+        new = {"t": t_out, "f": f, "x": x, "sd": sd, "ok": valid}
+        rows = {key: np.concatenate((self.rows[key], v)) if self.rows else v for key, v in new.items()}
+        n = self.n_rest
+        self.rows = {key: v[-(n - 1):] for key, v in rows.items()} if n > 1 else {}
+        m = len(rows["t"])
+        events: list[float] = []
+        if m < n:
+            return events
+        ends = np.arange(max(n, m - k + 1), m + 1)  # windows [e - n, e) ending in this block
+        starts = ends - n
+        if len(terms) < 3 or len(ends) == 0:
+            return events
+        vals = np.column_stack([rows["f"], rows["x"]])
+        okr = rows["ok"] & np.all(np.isfinite(vals), axis=1)
+        filled = np.where(np.isfinite(vals), vals, 0.0)
+        ref = filled[starts[0]]
+        z = filled - ref
+        sums = _window_sums(np.column_stack([z, z * z, (~okr).astype(np.float64)]), starts, ends)
+        mean = sums[:, :6] / n
+        var = np.maximum(sums[:, 6:12] / n - mean**2, 0.0)
+        std = np.sqrt(var)
+        nbad = sums[:, 12]
+        sdw = np.where(np.isfinite(rows["sd"]), rows["sd"], 0.0)
+        noise = _window_sums(sdw, starts, ends) / n  # mean noise over each window
+        kw = np.array([2 * self.discs[a].k_eff for a in range(3)]) * noise[:, 7:10]  # d(dc)/dW
+        lim_f = self.still_f + 3 * noise[:, 3:4]
+        lim_x = self.still_w * kw + 3 * noise[:, :3]
+        still = (nbad == 0) & np.all(std[:, :3] <= lim_f, axis=1) & np.all(std[:, 3:] <= lim_x, axis=1)
+        # Windows may not overlap a period already used; then the first in order wins,
+        # and further ones must start after it.
+        t_rows = rows["t"]
+        for j in np.flatnonzero(still):
+            t0, t1 = t_rows[starts[j]], t_rows[ends[j] - 1]
+            if t0 <= self.still_until:
+                continue
+            first = not all(self.discs[a].cal.b for a in range(3))
+            if not first and not self.zaru:
+                break
+            if not first:
+                w_now = self._w_at(t1, terms, t_out, f)
+                if not np.all(np.abs(w_now) < self.zaru_max_w):
+                    continue
+            b = mean[j, 3:] + ref[3:]
+            for a in range(3):
+                self.discs[a].cal.add(0.5 * float(t0 + t1), float(b[a]), self.drift_span_s)  # the mean's time
+                self.discs[a].cal.noise = float(np.sqrt(noise[j, 4 + a]))
+            if self.attitude.q_group is None:
+                f_mean = mean[j, :3] + ref[:3]
+                i_row = ends[j] - 1 - (m - k)  # its index in this block
+                self._pending_att = (level_quat(f_mean), int(round(t1 / self.dt_out)), i_row)
+            self._start_incremental(t0, t1)
+            self.still_until = t1
+            events.append(float(t1))
+        return events
+
+    def _w_at(self, t1: float, terms, t_out, f) -> np.ndarray:
+        """Absolute rate estimate at t1 from the calibrations so far (no cross terms)."""
+        i = int(np.clip(np.searchsorted(t_out, t1), 0, len(t_out) - 1))
+        out = np.zeros(3)
+        for a, d in terms.items():
+            buf = self.discs[a]
+            b = buf.cal.bias(np.array([t1]), self.drift, self.drift_span_s)[0]
+            x = b - d["dc"][i]
+            out[a] = math.sqrt(max(x, 0.0) / buf.k_eff) - d["rate"][i] if math.isfinite(x) else math.inf
+        return out
+
+    def _start_incremental(self, t0: float, t1: float) -> None:
+        """The paper's incremental rate starts at the first still period: reference sums there."""
+        for buf in self.discs.values():
+            cal = buf.cal
+            if cal.k_last is not None:
+                continue
+            sel = (buf.fp_t >= t0) & (buf.fp_t <= t1)
+            if not sel.any():
+                continue
+            cal.s_ref = float(np.mean(buf.fp_s[sel]))
+            cal.wd_ref = float(np.mean(buf.fp_wd[sel]))
+            i_last = int(np.flatnonzero(sel)[-1])
+            cal.k_last = int(buf.fp_k[i_last])
+            cal.s_last, cal.wd_last = cal.s_ref, cal.wd_ref
+            cal.inc_t, cal.inc_w = np.array([buf.fp_t[i_last]]), np.array([0.0])
+
+    def _collect_sums(self, buf: _DiscBuffer, t_out: np.ndarray, fp: FourPointResult | None) -> None:
+        """Keep the four-point sums not seen before (by crossing index), for the incremental rate."""
+        if fp is not None and len(fp.t):
+            sel = fp.valid
+            # Each four-point sum: (a_k + a_{k-2}) / 2 at the midpoint of its crossings.
+            kk, ts, ss = fp.k[sel], fp.t[sel] - buf.info.filter_delay_s, fp.dc[sel] + buf.a_ref
+            wd = fp.rate[sel]
+            newer = kk > (buf.fp_k[-1] if len(buf.fp_k) else -(1 << 62))
+            buf.fp_k = np.concatenate((buf.fp_k, kk[newer]))
+            buf.fp_t = np.concatenate((buf.fp_t, ts[newer]))
+            buf.fp_s = np.concatenate((buf.fp_s, ss[newer]))
+            buf.fp_wd = np.concatenate((buf.fp_wd, wd[newer]))
+            keep = buf.fp_t >= t_out[-1] - max(self.history_s, 2 * self.rest_s)
+            buf.fp_k, buf.fp_t, buf.fp_s, buf.fp_wd = buf.fp_k[keep], buf.fp_t[keep], buf.fp_s[keep], buf.fp_wd[keep]
+
+    def _incremental(self, buf: _DiscBuffer, t_out: np.ndarray) -> np.ndarray:
+        """dW = -ds / (2 k w) - dw_disc per four-point sum (one a quarter turn), summed."""
+        k = len(t_out)
+        cal = buf.cal
+        if cal.k_last is None:
+            return np.full(k, np.nan)
+        todo = buf.fp_k > cal.k_last
+        if todo.any():
+            s = np.concatenate(([cal.s_last], buf.fp_s[todo]))
+            wd = np.concatenate(([cal.wd_last], buf.fp_wd[todo]))
+            dw = -np.diff(s) / (2.0 * buf.k_eff * wd[1:]) - np.diff(wd)
+            run = np.cumsum(np.concatenate(([cal.w_inc], dw)))[1:]
+            cal.inc_t = np.concatenate((cal.inc_t, buf.fp_t[todo]))
+            cal.inc_w = np.concatenate((cal.inc_w, run))
+            cal.k_last, cal.s_last, cal.wd_last, cal.w_inc = (int(buf.fp_k[todo][-1]), float(s[-1]),
+                                                               float(wd[-1]), float(run[-1]))  # fmt: skip
+            keep = cal.inc_t >= t_out[0] - 1.0
+            keep[-2:] = True
+            cal.inc_t, cal.inc_w = cal.inc_t[keep], cal.inc_w[keep]
+        return _interp(t_out, cal.inc_t, cal.inc_w, "linear")
+
+    # ------------------------------------------------------------ attitude
+
+    def _attitude(self, t_out, w, f, valid) -> np.ndarray:
+        q = np.full((len(t_out), 4), np.nan)
+        pending = self._pending_att
+        if self.attitude.q_group is None and pending is not None:
+            q0, _, i_row = pending
+            w0 = w[i_row] if np.all(np.isfinite(w[i_row])) else np.zeros(3)
+            self.attitude.start(q0, w0)
+            q[i_row] = q0
+            q[i_row + 1:] = self.attitude.advance(w[i_row + 1:], self.dt_out)
+            self._pending_att = None
+        elif self.attitude.q_group is not None:
+            q = self.attitude.advance(w, self.dt_out)
+        return q
 
     def _trim(self, t_done: float) -> None:
         for buf in self.discs.values():
-            i = int(np.searchsorted(buf.t, t_done - self.history_s))
+            keep_s = max(self.history_s, 3.0 * math.pi * self.turns / max(buf.rate, self.stall_rate))
+            i = int(np.searchsorted(buf.t, t_done - keep_s))
             if i > 0:
                 for name in ("t", "phase", "a", "bad"):
                     setattr(buf, name, getattr(buf, name)[i:])
 
 
-def _interp(t_out: np.ndarray, t: np.ndarray, v: np.ndarray) -> np.ndarray:
+def _mean_finite(parts: list[list], k: int) -> np.ndarray:
+    out = np.full((k, 3), np.nan)
+    for body in range(3):
+        if parts[body]:
+            v = np.stack(parts[body])
+            fin = np.isfinite(v)
+            with np.errstate(invalid="ignore", divide="ignore"):
+                out[:, body] = np.sum(np.where(fin, v, 0.0), axis=0) / np.sum(fin, axis=0)
+    return out
+
+
+def _interp(t_out: np.ndarray, t: np.ndarray, v: np.ndarray, how: str = "linear") -> np.ndarray:
     if len(t) < 2:
         return np.full(len(t_out), np.nan)
-    out = np.interp(t_out, t, v)
+    if how == "nearest":
+        j = np.clip(np.searchsorted(t, t_out), 1, len(t) - 1)
+        pick = np.where(t_out - t[j - 1] <= t[j] - t_out, j - 1, j)
+        out = v[pick].astype(np.float64)
+    else:
+        out = np.interp(t_out, t, v)
     out[(t_out < t[0]) | (t_out > t[-1])] = np.nan
     return out

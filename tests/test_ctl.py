@@ -1,0 +1,51 @@
+"""`rig ctl` against the emulated rig: ACK, NACK with its reason, and a timeout."""
+
+import json
+
+import pytest
+
+from rig.cli import main
+from rig.emulator import links
+from rig.emulator.config import default_rig
+from rig.emulator.motion import Static
+from rig.emulator.rig import EmulatedRig
+
+
+@pytest.fixture(params=["pty", "socketcand"])
+def where(request):
+    el = links.start(request.param, EmulatedRig(default_rig(), Static(), seed=1))
+    c = el.connect
+    if request.param == "pty":
+        args = ["--serial", c["port"]]
+    else:  # socketcand's host and port are can.Bus keywords
+        args = ["--can", "socketcand:can0", "--can-arg", f"host={c['host']}", "--can-arg", f"port={c['port']}"]
+    yield args
+    el.close()
+
+
+def test_ack_nack_and_timeout(where, capsys):
+    # Generous waits: a loaded CI machine may take a while to answer; the timeout case is short.
+    assert main(["ctl", *where, "--node", "2", "set-odr", "2000", "--timeout", "3"]) == 0
+    out = capsys.readouterr().out.strip().splitlines()
+    assert json.loads(out[-1]) == {"node": 2, "command": "set-odr", "result": "ok"}
+
+    assert main(["ctl", *where, "--node", "2", "set-odr", "1234", "--timeout", "3"]) == 3
+    err = capsys.readouterr().err
+    assert "NACK" in err and "node 2 refused SET_ODR: bad argument" in err
+
+    assert main(["ctl", *where, "--node", "9", "stop", "--timeout", "0.3"]) == 4
+    assert "no ACK from node 9 within 300 ms" in capsys.readouterr().err
+
+
+def test_info_from_every_node(where, capsys):
+    assert main(["ctl", *where, "info", "--timeout", "3"]) == 0
+    lines = [json.loads(x) for x in capsys.readouterr().out.strip().splitlines()]
+    assert sorted(x["node"] for x in lines) == [1, 2, 3]
+    assert sorted(x["info"]["disc_axis"] for x in lines) == [0, 1, 2]
+
+
+def test_bad_arguments(capsys):
+    assert main(["ctl", "--serial", "/dev/nonexistent-port", "start"]) == 2
+    assert "cannot open serial port" in capsys.readouterr().err
+    assert main(["ctl", "--serial", "/dev/null", "set-speed"]) == 2
+    assert "needs a value in rad/s" in capsys.readouterr().err

@@ -1,0 +1,213 @@
+"""The estimator on real simulate -> replay runs: the issue's "done when" figures.
+
+Each run goes through the emulator, the wire protocol, the decoder and the
+estimator, as `rig simulate` then `rig report` do (rig.report.report).
+"""
+
+import math
+
+import numpy as np
+import pytest
+
+from rig.emulator.config import DISC_AXES, PAPER_SENSORS, paper_rig
+from rig.emulator.scenarios import lookup
+from rig.emulator.simulate import simulate
+from rig.estimator.online import OnlineEstimator, _Attitude, _prefix, level_quat, qmul, rotvec_quat
+from rig.evaluate import truth_at
+from rig.nodes import NodeSamples
+from rig.report import build, replay
+
+R, W_DISC = 0.005, 100.0  # paper_rig: radius, disc rate
+
+
+def _run(tmp_path_factory, scenario, duration, seed):
+    d = tmp_path_factory.mktemp(scenario.replace(":", "_").replace(",", "_"))
+    motion, cfg = lookup(scenario)
+    res = simulate(motion, cfg, duration, seed, capture=d / "c.rigcap")
+    est_obj = OnlineEstimator()
+    est, _ = replay(d / "c.rigcap", est_obj)
+    return est, res.truth, build(est, res.truth, est_obj.dt_out)
+
+
+@pytest.fixture(scope="module")
+def static(tmp_path_factory):
+    return _run(tmp_path_factory, "paper-static:10,-5", 60.0, 2)
+
+
+@pytest.fixture(scope="module")
+def flight(tmp_path_factory):
+    return _run(tmp_path_factory, "paper", 24.0, 1)
+
+
+def _drift_slopes():
+    slope = np.zeros(3)
+    for (_, d, _), axis in zip(PAPER_SENSORS, DISC_AXES, strict=True):
+        slope[axis] = d
+    return slope
+
+
+def test_static_four_point_is_sigma_over_two_and_least_squares_its_bound(static):
+    _, _, rep = static
+    for ax in "xyz":
+        r = rep[f"f{ax}"]
+        # The paper's own estimates (each value one (a_k - a_{k-2})/2 per disc, two discs).
+        assert r["four_point_native_over_bound"] == pytest.approx(1.0, abs=0.1), (ax, r)
+        # The same on the grid, linear between estimates that share a sample: sqrt(5/6) on average.
+        assert r["four_point"]["std"] / r["four_point_bound"] == pytest.approx(math.sqrt(5 / 6), abs=0.06)
+        assert r["ls_over_crb"] == pytest.approx(1.0, abs=0.1), (ax, r)
+        assert r["least_squares"]["std"] < r["four_point_native"]["std"]
+        assert abs(r["least_squares"]["mean"]) < 2e-3 and abs(r["four_point"]["mean"]) < 2e-3
+    assert all(v == pytest.approx(0.01, rel=0.05) for v in rep["sigma_per_disc"].values())
+
+
+def test_static_rates_stay_at_zero_with_zero_rate_updates(static):
+    est, _, rep = static
+    for ax in "xyz":
+        assert abs(rep[f"w{ax}"]["mean"]) < 1.5e-3 and rep[f"w{ax}"]["std"] < 8e-3
+    # The paper's incremental rate keeps the drift: -slope / (2 r w) per second.
+    for i, ax in enumerate("xyz"):
+        assert rep[f"w_inc{ax}"]["drift_per_s"] == pytest.approx(-_drift_slopes()[i] / (2 * R * W_DISC), rel=0.1)
+
+
+def test_paper_flight_removes_the_bias_and_least_squares_beats_four_point(flight):
+    est, truth, rep = flight
+    for i, ax in enumerate("xyz"):
+        r = rep[f"f{ax}"]
+        assert abs(r["least_squares"]["mean"]) < 2e-3 and abs(r["four_point"]["mean"]) < 2e-3, (ax, r)
+        assert r["least_squares"]["std"] < r["four_point"]["std"] < 0.012, (ax, r)
+        # The fixed triad keeps its bias and drift (sensor i fixed along axis i).
+        bias, slope, _ = PAPER_SENSORS[i]
+        assert r["fixed_triad"]["mean"] == pytest.approx(bias + slope * np.mean(truth.t), abs=0.02)
+        assert abs(rep[f"w{ax}"]["mean"]) < 4e-3 and rep[f"w{ax}"]["std"] < 0.012, (ax, rep[f"w{ax}"])
+    assert rep["attitude"]["error_max_deg"] < 5.0
+
+
+def test_flight_attitude_follows_the_truth_at_first(flight):
+    est, truth, rep = flight
+    assert rep["attitude"]["start_s"] < 2.0
+    ok = np.all(np.isfinite(est.q), axis=1)
+    assert np.allclose(np.linalg.norm(est.q[ok], axis=1), 1.0, atol=1e-9)
+
+
+@pytest.mark.parametrize("axis", ["z", "x"])
+def test_rate_table_rates_follow_within_the_stated_error(tmp_path_factory, axis):
+    est, truth, rep = _run(tmp_path_factory, f"paper-ratetable:{axis},0.5,1,-1", 14.0, 3)
+    ok = est.valid & np.all(np.isfinite(est.w), axis=1) & (est.t < truth.t[-1])
+    t = est.t[ok]
+    _, w_true = truth_at(truth, t)
+    assert np.max(np.abs(w_true)) > 0.9
+    # No still period after the first: the error is the drift since the rest calibration,
+    # -slope (t - t_cal) / (2 r w), plus noise.
+    t_cal = t[0] - 0.5  # the calibration's mean is half its 1 s before its end
+    resid = est.w[ok] - w_true + _drift_slopes() * (t - t_cal)[:, None] / (2 * R * W_DISC)
+    assert np.all(np.abs(resid.mean(axis=0)) < 5e-3), resid.mean(axis=0)
+    assert np.all(np.sqrt(np.mean(resid**2, axis=0)) < 0.01)
+    i = "xyz".index(axis)
+    inc = est.w_inc[ok, i] - w_true[:, i] + _drift_slopes()[i] * (t - t_cal) / (2 * R * W_DISC)
+    assert np.sqrt(np.mean(inc**2)) < (0.015 if axis == "z" else 0.1)  # gravity turning in its plane: noisier
+
+
+# ---------------------------------------------------------------- determinism, live mode
+
+
+def _samples(tmp_path, scenario="paper", duration=4.0):
+    """The NodeSamples and infos the pipeline hands the estimator."""
+    from rig.capture import CaptureReader
+    from rig.pipeline import Pipeline, replay_records
+
+    motion, cfg = lookup(scenario)
+    simulate(motion, cfg, duration, 5, capture=tmp_path / "c.rigcap")
+    got = []
+    p = Pipeline()
+    add = p.estimator.add
+    p.estimator.add = lambda ns, info: (got.append((ns, info)), add(ns, info))[1]
+    replay_records(p, list(CaptureReader(tmp_path / "c.rigcap")))
+    p.finish()
+    return got, p.estimates()
+
+
+def _feed(items, est, split=1, every=1):
+    parts = []
+    for j, (ns, info) in enumerate(items):
+        n = len(ns.t)
+        cuts = np.linspace(0, n, split + 1).astype(int)
+        for a, b in zip(cuts[:-1], cuts[1:], strict=True):
+            est.add(NodeSamples(ns.node, ns.t[a:b], ns.t_dev[a:b], ns.index[a:b], ns.angle[a:b],
+                                ns.accel[a:b], ns.bad[a:b], ns.segment), info)  # fmt: skip
+        if j % every == 0:
+            parts.append(est.update(1))
+    parts.append(est.update(1))
+    from rig.estimator.online import Estimates
+
+    return Estimates.concat(parts)
+
+
+def test_output_does_not_depend_on_chunking(tmp_path):
+    items, _ = _samples(tmp_path)
+    a = _feed(items, OnlineEstimator())
+    b = _feed(items, OnlineEstimator(), split=3, every=7)
+    assert len(a) > 500 and np.array_equal(a.t, b.t)
+    for name in ("f", "f4", "w", "w_inc", "q", "dc", "f_sigma", "valid"):
+        assert np.array_equal(getattr(a, name), getattr(b, name), equal_nan=True), name
+
+
+def test_live_a_silent_disc_does_not_stall_output_and_is_marked(tmp_path):
+    items, _ = _samples(tmp_path, duration=5.0)
+    node_z = next(info.node for _, info in items if info.disc_axis == 2)
+    cut = [(ns, info) for ns, info in items if not (info.node == node_z and ns.t[0] > 2.5)]
+    est = OnlineEstimator()
+    out = _feed(cut, est)
+    assert out.t[-1] > 4.0  # went on without disc Z, at most max_latency_s behind
+    late = out.t > 2.8
+    assert late.sum() > 100 and not out.valid[late].any() and out.valid[(out.t > 1.0) & (out.t < 2.2)].all()
+    # Every axis is still seen by one disc; the rate about Z is gone.
+    assert np.all(np.isfinite(out.f[late])) and np.all(np.isnan(out.w[late, 2]))
+    assert all(len(b.t) < 3 * 64 for b in est.discs.values())  # bounded buffers (64 samples/s here)
+
+
+def test_live_saturated_samples_and_gaps_invalidate_their_windows(tmp_path):
+    items, _ = _samples(tmp_path)
+    node_x = next(info.node for _, info in items if info.disc_axis == 0)
+    changed = []
+    for ns, info in items:
+        if info.node == node_x:
+            bad = ns.bad | ((ns.t > 2.0) & (ns.t < 2.02))
+            keep = ~((ns.t > 3.0) & (ns.t < 3.1))
+            ns = NodeSamples(ns.node, ns.t[keep], ns.t_dev[keep], ns.index[keep], ns.angle[keep],
+                             ns.accel[keep], bad[keep], ns.segment)  # fmt: skip
+        changed.append((ns, info))
+    out = _feed(changed, OnlineEstimator())
+    win = 1.5 * 2 * math.pi / 100.0 + 0.01  # half a 3-turn window
+    assert not out.valid[(out.t > 2.0) & (out.t < 2.02)].any()
+    assert not out.valid[(out.t > 3.0) & (out.t < 3.1)].any()
+    assert out.valid[(out.t > 2.02 + win) & (out.t < 3.0 - win)].all()
+
+
+# ---------------------------------------------------------------- attitude pieces
+
+
+def test_prefix_products_use_one_association():
+    rng = np.random.default_rng(4)
+    inc = rotvec_quat(rng.normal(0, 0.05, (40, 3)))
+    full = _prefix(inc)
+    assert np.array_equal(_prefix(inc[:17]), full[:17])
+    seq = inc[0]
+    for j in range(1, 40):
+        seq = qmul(seq, inc[j])
+    assert np.allclose(full[-1], seq, atol=1e-14)
+
+
+def test_attitude_integrates_a_constant_rate_exactly():
+    att = _Attitude()
+    w = np.array([0.3, -0.2, 0.5])
+    att.start(np.array([1.0, 0, 0, 0]), w)
+    q = att.advance(np.tile(w, (1000, 1)), 0.005)
+    assert np.allclose(q[-1], rotvec_quat(w * 5.0), atol=1e-12)
+    tilt = level_quat(np.array([0.0, 9.8 * math.sin(0.2), 9.8 * math.cos(0.2)]))
+    assert np.allclose(tilt, [math.cos(0.1), math.sin(0.1), 0, 0])
+
+
+def test_paper_rig_is_what_the_static_scenario_uses():
+    _, cfg = lookup("paper-static")
+    assert cfg is not None and all(d.sampling == "encoder" and d.samples_per_rev == 4 for d in cfg.discs)
+    assert [d.rate for d in cfg.discs] == [d.rate for d in paper_rig().discs]
