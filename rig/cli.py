@@ -68,6 +68,11 @@ def _write_outputs(args, pipeline) -> dict:
 
 
 def _print_link_summary(summary: dict, out=sys.stdout) -> None:
+    from .protocol.messages import VERSION
+
+    for node, version in summary.get("unknown_versions", {}).items():
+        print(f"warning: node {node} speaks protocol version {version}, this host speaks {VERSION}: "
+              "its frames were counted as unknown_version and dropped", file=sys.stderr)  # fmt: skip
     print(
         f"frames received {summary['frames_ok']}, rejected {summary['frames_rejected']}, "
         f"samples {summary['samples']}, samples lost {summary['samples_lost']}, "
@@ -219,6 +224,31 @@ def _host_link(args):
         raise UsageError(str(e)) from e
 
 
+def _link_from_config(args) -> None:
+    """Fill the link flags the user did not give from the configuration's [link] table."""
+    from .config import ConfigError, load_link
+
+    try:
+        link = load_link(args.config)
+    except ConfigError as e:
+        raise UsageError(str(e)) from e
+    if args.serial or args.can or args.interface:
+        return  # the command line names the link: it wins
+    kind = link.get("kind", "serial" if "port" in link else "can")
+    if kind == "serial":
+        if "port" not in link:
+            raise UsageError(f"{args.config}: [link] kind serial needs a port")
+        args.serial = link["port"]
+        args.baud = link.get("baud", args.baud)
+        return
+    args.interface = link.get("interface")
+    args.channel = args.channel or link.get("channel")
+    args.bitrate = args.bitrate or link.get("bitrate")
+    args.fd = args.fd or link.get("fd", False)
+    args.data_bitrate = args.data_bitrate or link.get("data_bitrate")
+    args.can_arg = list(args.can_arg) + [f"{k}={v}" for k, v in link.get("can_args", {}).items()]
+
+
 def cmd_run(args) -> int:
     from .capture import CaptureWriter
     from .host import Session
@@ -239,7 +269,9 @@ def cmd_run(args) -> int:
             raise UsageError(str(e)) from e
         print(f"emulated rig ({args.emulate}) on {args.link}: {emulated.where}", file=sys.stderr)
         link, where = emulated.open_host_link(), f"emulated {args.link}"
-    elif args.serial or args.can or args.interface or args.channel:
+    elif args.serial or args.can or args.interface or args.channel or args.config:
+        if args.config:
+            _link_from_config(args)
         link, where = _host_link(args)
     else:
         raise UsageError("say where the rig is: --serial PORT, --can INTERFACE:CHANNEL, "
@@ -501,7 +533,8 @@ def build_parser() -> argparse.ArgumentParser:
     u.add_argument("--record", help="capture every received byte to this file")
     u.add_argument("--seed", type=int, default=0, help="emulator seed (with --emulate)")
     u.add_argument("--truth-json", help="with --emulate: write the error against truth as JSON")
-    u.add_argument("--config", type=Path, help="with --emulate: rig configuration TOML")
+    u.add_argument("--config", type=Path,
+                   help="rig configuration TOML: its [link] says where the rig is; with --emulate, the emulated rig")
     _add_rerun(u)
     _add_outputs(u)
     u.set_defaults(func=cmd_run)

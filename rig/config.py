@@ -113,6 +113,46 @@ def _disc(where: str, table: dict, defaults: dict, index: int) -> DiscConfig:
         raise ConfigError(f"{where}: {e}") from e
 
 
+LINK_KEYS = {"kind", "port", "baud", "interface", "channel", "bitrate", "fd", "data_bitrate", "can_args"}
+
+
+def load_link(path: str | Path) -> dict:
+    """The `[link]` table: how `rig run --config` reaches this rig (command-line flags win).
+
+        [link]
+        kind = "serial"            # or "can"
+        port = "/dev/ttyUSB0"      # serial: a pyserial port name or URL
+        baud = 3000000
+        interface = "socketcan"    # can: any python-can interface
+        channel = "can0"
+        bitrate = 1000000
+        fd = true
+        data_bitrate = 5000000
+        can_args = { receive_own_messages = false }   # any other can.Bus keyword
+    """
+    path = Path(path)
+    try:
+        doc = tomllib.loads(path.read_text())
+    except FileNotFoundError as e:
+        raise ConfigError(f"{path}: no such file") from e
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(f"{path}: not valid TOML: {e}") from e
+    link = doc.get("link", {})
+    if not isinstance(link, dict):
+        raise ConfigError(f"{path}: [link] must be a table")
+    _check_keys(f"{path}: [link]", link, LINK_KEYS)
+    kinds = {"port": str, "interface": str, "channel": str, "baud": int, "bitrate": int, "data_bitrate": int,
+             "fd": bool}  # fmt: skip
+    for key, want in kinds.items():
+        if key in link:
+            _typed(f"{path}: [link]", key, link[key], want)
+    if link.get("kind", "serial" if "port" in link else "can") not in ("serial", "can"):
+        raise ConfigError(f"{path}: [link].kind: serial or can, got {link.get('kind')!r}")
+    if "can_args" in link and not isinstance(link["can_args"], dict):
+        raise ConfigError(f"{path}: [link].can_args must be a table of can.Bus keywords")
+    return link
+
+
 def load_rig(path: str | Path) -> RigConfig:
     """Read a rig configuration file; ConfigError names the key and file on any mistake."""
     path = Path(path)

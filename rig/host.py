@@ -17,6 +17,7 @@ from dataclasses import dataclass
 from .capture import CaptureWriter, Kind
 from .pipeline import Pipeline
 from .protocol.messages import BROADCAST_NODE, Ack, AckResult, Command, Opcode, TimesyncReq, encode
+from .protocol.messages import VERSION as PROTOCOL_VERSION
 from .transport.can_link import CanLink, CanLinkError, frame_flags, pack_frame
 from .transport.serial_link import SerialLink, SerialLinkError
 
@@ -211,6 +212,8 @@ class Session:
             clk = f"{c.offset * 1e3:+.2f}ms {c.drift * 1e6:+.0f}ppm" if math.isfinite(c.offset) else "-"
             parts.append(f"[{axis}:{n}] {fps:4.0f}f/s lost={st.samples_lost} clk={clk} ω={rate}")
         parts.append(f"rejected={self.pipeline.frames_rejected}")
+        for node, version in sorted(self.pipeline.decoder.unknown_versions.items()):
+            parts.append(f"NODE {node} SPEAKS PROTOCOL {version}, this host {PROTOCOL_VERSION}")
         if self.link is None:
             parts.append("LINK DOWN")
         return "  ".join(parts)

@@ -47,6 +47,7 @@ def blueprint() -> rrb.Blueprint:
             ),
             rrb.Horizontal(
                 rrb.TimeSeriesView(origin="/rate", name="Gyro-free body rate, rad/s"),
+                rrb.TimeSeriesView(origin="/attitude", name="Attitude from the gyro-free rate, deg"),
                 rrb.TimeSeriesView(origin="/disc", contents=[f"/disc/{a}/rate" for a in "XYZ"],
                                    name="Disc rate (encoder), rad/s"),
                 rrb.TimeSeriesView(origin="/link", name="Link health"),
@@ -55,6 +56,15 @@ def blueprint() -> rrb.Blueprint:
         rrb.TimePanel(timeline=TIMELINE, state="collapsed", play_state="following"),
         collapse_panels=True,
     )
+
+
+def _euler_deg(q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Z-Y-X Euler angles (roll, pitch, yaw) in degrees of quaternions w, x, y, z (body -> level)."""
+    w, x, y, z = q.T
+    roll = np.arctan2(2 * (w * x + y * z), 1 - 2 * (x * x + y * y))
+    pitch = np.arcsin(np.clip(2 * (w * y - z * x), -1.0, 1.0))
+    yaw = np.arctan2(2 * (w * z + x * y), 1 - 2 * (y * y + z * z))
+    return np.degrees(roll), np.degrees(pitch), np.degrees(yaw)
 
 
 class RerunSink:
@@ -151,6 +161,10 @@ class RerunSink:
             self._name(f"disc/{ax.upper()}/rate", f"disc {ax.upper()} rate", ax)
             self._cols(f"disc/{ax.upper()}/rate", e.t, e.disc_rate[:, i])
         self._cols("link/valid", e.t, e.valid.astype(np.float64))
+        if e.q is not None and np.isfinite(e.q).any():
+            for name, angle in zip(("roll", "pitch", "yaw"), _euler_deg(e.q), strict=True):
+                self._name(f"attitude/{name}", name, {"roll": "x", "pitch": "y", "yaw": "z"}[name])
+                self._cols(f"attitude/{name}", e.t, angle)
 
     def link(self, t: float, stats: dict[str, float]) -> None:
         tt = np.array([t])

@@ -49,3 +49,20 @@ def test_bad_arguments(capsys):
     assert "cannot open serial port" in capsys.readouterr().err
     assert main(["ctl", "--serial", "/dev/null", "set-speed"]) == 2
     assert "needs a value in rad/s" in capsys.readouterr().err
+
+
+def test_run_finds_the_rig_from_the_config_file(tmp_path, capsys):
+    el = links.start("pty", EmulatedRig(default_rig(), Static(), seed=1))
+    try:
+        cfg = tmp_path / "rig.toml"
+        cfg.write_text(f'[link]\nkind = "serial"\nport = "{el.connect["port"]}"\nbaud = 3000000\n')
+        summ = tmp_path / "s.json"
+        assert main(["run", "--config", str(cfg), "--duration", "2", "--summary", str(summ)]) == 0
+        s = json.loads(summ.read_text())
+        assert s["samples"] > 3 * 4000 and sorted(s["nodes"]) == ["1", "2", "3"]
+        bad = tmp_path / "bad.toml"
+        bad.write_text('[link]\nkind = "serial"\nprot = "/dev/ttyUSB0"\n')
+        assert main(["run", "--config", str(bad), "--duration", "1"]) == 2
+        assert "unknown key 'prot'" in capsys.readouterr().err
+    finally:
+        el.close()

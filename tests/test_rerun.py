@@ -31,6 +31,7 @@ def test_replay_writes_a_valid_rrd_with_columns(tmp_path):
     for ax in "xyz":
         assert rows.get(f"/fused/f{ax}", 0) > 0 and rows.get(f"/fourpoint/f{ax}", 0) > 0
     assert any(p.startswith("/link/") for p in rows)
+    assert rows.get("/attitude/roll", 0) > 0 and rows.get("/disc/X/rate", 0) > 0
     # Every raw sample reached the recording.
     raw_rows = rows["/disc/Z/accel"]
     assert raw_rows > 4 * 3900 * 0.9
@@ -42,9 +43,10 @@ def _colourful_pixels_per_view(png):
     img = mpimg.imread(str(png))[..., :3]
     h, w, _ = img.shape
     sat = img.max(axis=2) - img.min(axis=2) > 0.3  # plotted lines and points; the UI is grey
-    rows = [(0.05, 0.33), (0.37, 0.64), (0.68, 0.95)]  # the blueprint's 2 + 3 + 3 views
+    rows = [(0.05, 0.33), (0.37, 0.64), (0.68, 0.95)]  # the blueprint's 2 + 3 + 4 views
     thirds = [(0, 1 / 3), (1 / 3, 2 / 3), (2 / 3, 1)]
-    cols = [[(0.0, 0.5), (0.5, 1.0)], thirds, thirds]
+    quarters = [(0, 0.25), (0.25, 0.5), (0.5, 0.75), (0.75, 1.0)]
+    cols = [[(0.0, 0.5), (0.5, 1.0)], thirds, quarters]
     return [int(sat[int(y0 * h) : int(y1 * h), int(x0 * w) : int(x1 * w)].sum())
             for (y0, y1), cs in zip(rows, cols, strict=True) for x0, x1 in cs]  # fmt: skip
 
@@ -58,4 +60,4 @@ def test_headless_screenshot_shows_every_view_plotted(tmp_path):
     assert main(["replay", str(cap), "--rrd", str(rrd)]) == 0
     screenshot(rrd, png, "1600x1000")
     counts = _colourful_pixels_per_view(png)
-    assert len(counts) == 8 and min(counts) > 500, counts
+    assert len(counts) == 9 and min(counts) > 500, counts
