@@ -152,9 +152,43 @@ class NodeTracker:
         info = st.info
         assert info is not None
         hz = float(info.timestamp_hz)
+        fast = self._unwrap_fast(st, batches, hz)
+        if fast is not None:
+            t0u, idxu = fast
+        else:
+            t0u, idxu = self._unwrap_each(st, batches, hz)
+        d = decode_batches(batches, t0u, idxu)
+        return self._samples(st, d, hz)
+
+    @staticmethod
+    def _unwrap_fast(st: NodeState, batches: list[SampleBatch], hz: float):
+        """Unwrap times and indices of many batches at once; None if a restart is among
+        them (then `_unwrap_each` takes them one by one)."""
+        if st.last_t0 is None:
+            return None
+        n = len(batches)
+        raw = np.array([(b.t0, b.first_index, b.span, b.n) for b in batches], dtype=np.int64).reshape(n, 4)
+        t_host = np.fromiter((b.t_host for b in batches), dtype=np.float64, count=n)
+        prev = np.concatenate(([st.last_t0 & 0xFFFFFFFF], raw[:-1, 0]))
+        prev_i = np.concatenate(([st.last_first & 0xFFFFFFFF], raw[:-1, 1]))
+        dt = ((raw[:, 0] - prev + (1 << 31)) & 0xFFFFFFFF) - (1 << 31)
+        di = ((raw[:, 1] - prev_i + (1 << 31)) & 0xFFFFFFFF) - (1 << 31)
+        if (dt < 0).any() or (di < 0).any():
+            return None
+        t0u = st.last_t0 + np.cumsum(dt)
+        idxu = st.last_first + np.cumsum(di)
+        ends = idxu + raw[:, 3]
+        prev_end = np.concatenate(([st.last_end_index if st.last_end_index is not None else idxu[0]], ends[:-1]))
+        st.samples_lost += int(np.maximum(idxu - prev_end, 0).sum())
+        st.frames += n
+        st.last_t0, st.last_first, st.last_end_index = int(t0u[-1]), int(idxu[-1]), int(ends[-1])
+        st.clock.observe_many((t0u + raw[:, 2]) / hz, t_host)
+        return t0u, idxu
+
+    @staticmethod
+    def _unwrap_each(st: NodeState, batches: list[SampleBatch], hz: float):
         t0u = np.empty(len(batches), dtype=np.int64)
         idxu = np.empty(len(batches), dtype=np.int64)
-        seg_of = np.empty(len(batches), dtype=np.int64)
         for i, b in enumerate(batches):
             st.frames += 1
             if st.last_t0 is None:
@@ -174,9 +208,13 @@ class NodeTracker:
                 st.samples_lost += first - st.last_end_index
             st.last_t0, st.last_first = t0, first
             st.last_end_index = first + b.n
-            t0u[i], idxu[i], seg_of[i] = t0, first, st.segment
+            t0u[i], idxu[i] = t0, first
             st.clock.observe((t0 + b.span) / hz, b.t_host)
-        d = decode_batches(batches, t0u, idxu)
+        return t0u, idxu
+
+    def _samples(self, st: NodeState, d, hz: float) -> NodeSamples:
+        info = st.info
+        assert info is not None
         st.samples += len(d.raw)
         t_dev = d.ticks / hz
         bad = (d.flags & (FLAG_ENC_ERR | FLAG_SAT)) != 0

@@ -92,6 +92,21 @@ class ClockMap:
         if not self.bins:  # until one bin is complete: the running estimate
             self.t_ref, self.offset = self._cur.t_dev, self._cur.value
 
+    def observe_many(self, t_dev: np.ndarray, t_host: np.ndarray) -> None:
+        """`observe` for many messages in order: the same result, one call per bin."""
+        if len(t_dev) == 0:
+            return
+        if np.isnan(t_host).any():
+            for d, h in zip(t_dev.tolist(), t_host.tolist(), strict=True):
+                self.observe(d, h)
+            return
+        keys = np.floor_divide(t_dev, self.bin_s).astype(np.int64)
+        cuts = np.flatnonzero(np.diff(keys)) + 1
+        for a, b in zip(np.concatenate(([0], cuts)), np.concatenate((cuts, [len(keys)])), strict=True):
+            off = t_host[a:b] - t_dev[a:b]
+            i = a + int(np.argmin(off))  # the first of the smallest, as `observe` keeps it
+            self.observe(float(t_dev[i]), float(t_host[i]))
+
     def observe_lower(self, t_dev: float, t_host: float) -> None:
         """Lower bound: a message the host sent at t_host arrived at device time t_dev."""
         if math.isnan(t_host):

@@ -10,11 +10,13 @@ import struct
 import zlib
 from dataclasses import dataclass, field
 from enum import IntEnum
+from typing import NamedTuple
 
 import numpy as np
 
 VERSION = 1
 HEADER = struct.Struct("<BBBBH")  # version, type, node, seq, length
+_U32 = struct.Struct("<I")
 HEADER_SIZE = HEADER.size
 CRC_SIZE = 4
 MAX_PAYLOAD = 1014
@@ -30,6 +32,9 @@ ANGLE_COUNTS = 1 << 16
 ACCEL_BITS = 20
 FLAG_ENC_ERR = 1 << 0  # flag bits, after shifting the word right by ACCEL_BITS
 FLAG_SAT = 1 << 1
+
+
+_SAMPLES = 0x01  # MsgType.SAMPLES as a plain int: compared once per frame
 
 
 class MsgType(IntEnum):
@@ -93,8 +98,7 @@ def pack_message(msg_type: int, node: int, seq: int, payload: bytes, version: in
     return body + struct.pack("<I", crc32(body))
 
 
-@dataclass(frozen=True, slots=True)
-class Header:
+class Header(NamedTuple):
     version: int
     type: int
     node: int
@@ -112,8 +116,8 @@ def check_message(raw: bytes | bytearray | memoryview) -> Header:
         raise ProtocolError("length", f"length field {length} but {size} bytes decoded")
     if length > MAX_PAYLOAD:
         raise ProtocolError("length", f"length field {length} > MAX_PAYLOAD {MAX_PAYLOAD}")
-    (crc_wire,) = struct.unpack_from("<I", raw, size - CRC_SIZE)
-    if crc32(memoryview(raw)[: size - CRC_SIZE]) != crc_wire:
+    (crc_wire,) = _U32.unpack_from(raw, size - CRC_SIZE)
+    if zlib.crc32(memoryview(raw)[: size - CRC_SIZE]) != crc_wire:
         raise ProtocolError("crc", "checksum mismatch")
     if version != VERSION:
         raise ProtocolError("unknown_version", f"node {node} speaks version {version}, host {VERSION}")
@@ -123,7 +127,7 @@ def check_message(raw: bytes | bytearray | memoryview) -> Header:
         raise ProtocolError(
             "malformed", f"{MsgType(mtype).name} payload {length} < {_PAYLOAD_MIN[mtype]} bytes"
         )
-    if mtype == MsgType.SAMPLES and (length - SAMPLES_HEADER.size) % SAMPLE_RECORD_SIZE:
+    if mtype == _SAMPLES and (length - SAMPLES_HEADER.size) % SAMPLE_RECORD_SIZE:
         raise ProtocolError("malformed", f"SAMPLES payload {length} is not 12 + 5*n")
     return Header(version, mtype, node, seq, length)
 
@@ -346,10 +350,11 @@ def encode(msg: Message, seq: int) -> bytes:
 def decode(raw: bytes | bytearray | memoryview, t_host: float = float("nan")) -> tuple[Header, Message]:
     """Message bytes -> (header, message object). Raises ProtocolError with a SPEC 3 verdict."""
     h = check_message(raw)
+    if h.type == _SAMPLES:  # the hot path: one copy, of the records only
+        first, t0, span = SAMPLES_HEADER.unpack_from(raw, HEADER_SIZE)
+        records = bytes(raw[HEADER_SIZE + SAMPLES_HEADER.size : HEADER_SIZE + h.length])
+        return h, SampleBatch(h.node, h.seq, first, t0, span, records, t_host)
     payload = bytes(memoryview(raw)[HEADER_SIZE : HEADER_SIZE + h.length])
-    if h.type == MsgType.SAMPLES:
-        first, t0, span = SAMPLES_HEADER.unpack_from(payload, 0)
-        return h, SampleBatch(h.node, h.seq, first, t0, span, payload[SAMPLES_HEADER.size :], t_host)
     cls = _CLASS_OF[h.type]
     return h, cls.unpack(h.node, payload)
 

@@ -1,0 +1,54 @@
+"""The host's node tracker: unwrapping across the 32-bit wrap, loss counting, both paths."""
+
+import numpy as np
+
+from rig.emulator.config import default_rig
+from rig.emulator.motion import Static
+from rig.emulator.rig import EmulatedRig
+from rig.nodes import NodeTracker
+from rig.protocol.uart import UartDecoder, frame
+
+
+def _received(drop_every=0):
+    cfg = default_rig()
+    for d in cfg.discs:
+        d.clock_offset_s = 4294.5  # the 1 MHz tick counter wraps 0.47 s in
+    rig = EmulatedRig(cfg, Static(), seed=3)
+    wire, t = [], 0.0
+    while t < 2.0:
+        t += 0.1
+        for i, em in enumerate(rig.advance(t)):
+            if drop_every and i % drop_every == drop_every - 1:
+                continue  # lost on the wire
+            wire.append((frame(em.message), em.t_emit))
+    dec = UartDecoder()
+    return [(dec.feed(w, tt), tt) for w, tt in wire]
+
+
+def _run(received, fast: bool, chunk: int):
+    tr = NodeTracker()
+    if not fast:
+        tr._unwrap_fast = lambda *a: None  # force the batch-by-batch path
+    out = {}
+    flat = [(h, m, tt) for got, tt in received for h, m in got]
+    for i in range(0, len(flat), chunk):
+        part = flat[i : i + chunk]
+        for ns in tr.ingest([(h, m) for h, m, _ in part], part[-1][2]):
+            out.setdefault(ns.node, []).append(ns)
+    return tr, {n: (np.concatenate([x.t_dev for x in v]), np.concatenate([x.index for x in v]),
+                    np.concatenate([x.t for x in v])) for n, v in out.items()}  # fmt: skip
+
+
+def test_fast_and_per_batch_unwrapping_agree_across_the_wrap():
+    received = _received(drop_every=17)
+    tr_a, a = _run(received, True, 25)
+    tr_b, b = _run(received, False, 25)
+    for n in a:
+        assert np.array_equal(a[n][0], b[n][0]) and np.array_equal(a[n][1], b[n][1])
+        assert np.allclose(a[n][2], b[n][2], atol=1e-9)
+        assert np.all(np.diff(a[n][0]) > 0)  # device time runs on through the wrap
+        assert a[n][0][-1] > 4294.967296  # past 2^32 ticks
+    for n in tr_a.nodes:
+        sa, sb = tr_a.nodes[n].summary(), tr_b.nodes[n].summary()
+        assert sa["samples_lost"] == sb["samples_lost"] > 0 and sa["restarts"] == sb["restarts"] == 0
+        assert sa["frames_ok"] == sb["frames_ok"]
