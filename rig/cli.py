@@ -200,11 +200,14 @@ def cmd_replay(args) -> int:
 def _host_link(args):
     """The link `rig run` reads: serial, python-can, or an emulated rig behind one of them."""
     from .transport.can_link import CanLink, CanLinkError
-    from .transport.serial_link import SerialLink, SerialLinkError
+    from .transport.serial_link import MultiSerialLink, SerialLink, SerialLinkError
 
     try:
         if args.serial:
-            return SerialLink(args.serial, args.baud), f"serial {args.serial}"
+            ports = args.serial if isinstance(args.serial, list) else [args.serial]
+            if len(ports) > 1:  # one port per disc
+                return MultiSerialLink(ports, args.baud), f"serial {', '.join(ports)}"
+            return SerialLink(ports[0], args.baud), f"serial {ports[0]}"
         interface, channel = args.interface, args.channel
         if args.can:
             interface, _, channel = args.can.partition(":")
@@ -366,6 +369,7 @@ def cmd_emulate(args) -> int:
     c = emulated.connect
     hint = {
         "pty": f"rig run --serial {emulated.where}",
+        "ptys": "rig run " + " ".join(f"--serial {p}" for p in c.get("ports", [])),
         "slcan": f"rig run --interface slcan --channel {c.get('channel')} --bitrate 1000000"
         + (" --fd --data-bitrate 5000000" if c.get("fd") else ""),
         "socketcand": f"rig run --interface socketcand --channel can0 (host 127.0.0.1, port {c.get('port')})",
@@ -522,13 +526,15 @@ def build_parser() -> argparse.ArgumentParser:
 
     u = sub.add_parser("run", help="connect to a rig (real or emulated) and stream it live")
     g = u.add_mutually_exclusive_group()
-    g.add_argument("--serial", metavar="PORT", help="serial port or pyserial URL")
+    g.add_argument("--serial", metavar="PORT", action="append",
+                   help="serial port or pyserial URL; repeat it for one port per disc")
     g.add_argument("--can", metavar="INTERFACE:CHANNEL", help="python-can interface and channel, e.g. socketcan:can0")
     g.add_argument("--emulate", metavar="SCENARIO", help="run the emulated rig behind --link")
     u.add_argument("--baud", type=int, default=3_000_000)
     _add_can(u)
-    u.add_argument("--link", choices=("pty", "virtual", "slcan", "socketcand"), default="pty",
-                   help="with --emulate: the link the emulated rig sits behind (default pty)")
+    u.add_argument("--link", choices=("pty", "ptys", "virtual", "slcan", "socketcand"), default="pty",
+                   help="with --emulate: the link the emulated rig sits behind: pty (one shared UART), ptys "
+                   "(one UART per disc), virtual, slcan, socketcand (default pty)")
     u.add_argument("--duration", type=float, help="stop after this many seconds (default: Ctrl-C)")
     u.add_argument("--record", help="capture every received byte to this file")
     u.add_argument("--seed", type=int, default=0, help="emulator seed (with --emulate)")
@@ -551,7 +557,7 @@ def build_parser() -> argparse.ArgumentParser:
     rp.set_defaults(func=cmd_report)
 
     e = sub.add_parser("emulate", help="run the emulated prototype alone and print where to connect")
-    e.add_argument("--link", choices=("pty", "virtual", "slcan", "socketcand"), default="pty")
+    e.add_argument("--link", choices=("pty", "ptys", "virtual", "slcan", "socketcand"), default="pty")
     e.add_argument("--fd", action="store_true", help="CAN FD (slcan)")
     e.add_argument("--scenario", default="static")
     e.add_argument("--trajectory", type=Path)

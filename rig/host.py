@@ -19,7 +19,7 @@ from .pipeline import Pipeline
 from .protocol.messages import BROADCAST_NODE, Ack, AckResult, Command, Opcode, TimesyncReq, encode
 from .protocol.messages import VERSION as PROTOCOL_VERSION
 from .transport.can_link import CanLink, CanLinkError, frame_flags, pack_frame
-from .transport.serial_link import SerialLink, SerialLinkError
+from .transport.serial_link import MultiSerialLink, SerialLink, SerialLinkError
 
 STATUS_LINE_PERIOD = 0.5
 TIMESYNC_PERIOD = 1.0
@@ -53,7 +53,8 @@ class LinkEvent:
 
 
 class Session:
-    def __init__(self, link: SerialLink | CanLink, pipeline: Pipeline, capture: CaptureWriter | None = None,
+    def __init__(self, link: SerialLink | MultiSerialLink | CanLink, pipeline: Pipeline,
+                 capture: CaptureWriter | None = None,
                  clock: Callable[[], float] = time.monotonic, t0: float | None = None,
                  status_line: bool = True, reopen: Callable[[], SerialLink | CanLink] | None = None,
                  timesync: bool = True):
@@ -183,9 +184,10 @@ class Session:
             return 0
         t = self.now()
         if self.kind == "uart":
-            if self.capture is not None:
-                self.capture.write(Kind.UART_RX, 0, t, data)  # recorded before decoding: nothing lost
-            self.pipeline.feed_uart(data, t)
+            for channel, chunk in data if isinstance(data, list) else [(0, data)]:
+                if self.capture is not None:  # recorded before decoding: nothing lost
+                    self.capture.write(Kind.UART_RX, channel, t, chunk)
+                self.pipeline.feed_uart(chunk, t, channel)
         else:
             frames = [(m.arbitration_id, frame_flags(m), bytes(m.data)) for m in data]
             if self.capture is not None:
@@ -212,7 +214,8 @@ class Session:
             clk = f"{c.offset * 1e3:+.2f}ms {c.drift * 1e6:+.0f}ppm" if math.isfinite(c.offset) else "-"
             parts.append(f"[{axis}:{n}] {fps:4.0f}f/s lost={st.samples_lost} clk={clk} ω={rate}")
         parts.append(f"rejected={self.pipeline.frames_rejected}")
-        for node, version in sorted(self.pipeline.decoder.unknown_versions.items()):
+        versions = {n: v for d in self.pipeline.uart_decoders.values() for n, v in d.unknown_versions.items()}
+        for node, version in sorted(versions.items()):
             parts.append(f"NODE {node} SPEAKS PROTOCOL {version}, this host {PROTOCOL_VERSION}")
         if self.link is None:
             parts.append("LINK DOWN")

@@ -40,14 +40,19 @@ class Pipeline:
     tracker: NodeTracker = field(default_factory=NodeTracker)
 
     def __post_init__(self) -> None:
+        # One framing decoder per serial port (channel): one port per disc, or one shared.
+        self.uart_decoders: dict[int, UartDecoder] = {0: self.decoder}
         self.can_decoder: CanDecoder | None = None
         self.parts: list[Estimates] = []
         self._rates = _Rates()
         self.t_last = float("nan")
         self.unaligned_time = False  # host times missing: nodes aligned on their first sample
 
-    def feed_uart(self, data: bytes, t_host: float) -> None:
-        self._process(self.decoder.feed(data, t_host), t_host)
+    def feed_uart(self, data: bytes, t_host: float, channel: int = 0) -> None:
+        dec = self.uart_decoders.get(channel)
+        if dec is None:
+            dec = self.uart_decoders[channel] = UartDecoder()
+        self._process(dec.feed(data, t_host), t_host)
 
     def feed_can(self, frames: list[tuple[int, int, bytes]], t_host: float) -> None:
         """CAN frames as (arbitration id, capture flags, data), all received at t_host."""
@@ -63,7 +68,7 @@ class Pipeline:
         self._process(received, t_host)
 
     def _decoders(self) -> list:
-        return [d for d in (self.decoder, self.can_decoder) if d is not None]
+        return [*self.uart_decoders.values(), *([self.can_decoder] if self.can_decoder is not None else [])]
 
     @property
     def frames_ok(self) -> int:
@@ -126,21 +131,22 @@ class Pipeline:
         return Estimates.concat(self.parts)
 
     def summary(self) -> dict:
-        d = self.decoder
+        uarts = list(self.uart_decoders.values())
         nodes = self.tracker.summary()
-        counts = Counter(d.counts)
-        if self.can_decoder is not None:
-            counts.update(self.can_decoder.counts)
+        counts: Counter[str] = Counter()
+        for dec in self._decoders():
+            counts.update(dec.counts)
+        unknown = {str(k): v for dec in uarts for k, v in dec.unknown_versions.items()}
         out = {
             "frames_ok": self.frames_ok,
             "frames_rejected": self.frames_rejected,
             "rejected_by_verdict": {k: v for k, v in sorted(counts.items()) if k != "ok"},
-            "bytes_in": d.bytes_in,
-            "bytes_skipped": d.bytes_skipped,
+            "bytes_in": sum(dec.bytes_in for dec in uarts),
+            "bytes_skipped": sum(dec.bytes_skipped for dec in uarts),
             "samples": sum(n["samples"] for n in nodes.values()),
             "samples_lost": sum(n["samples_lost"] for n in nodes.values()),
             "messages_lost": sum(n["messages_lost"] for n in nodes.values()),
-            "unknown_versions": {str(k): v for k, v in d.unknown_versions.items()},
+            "unknown_versions": unknown,
             "time_alignment": "first-sample" if self.unaligned_time else "host-receive-time",
             "nodes": nodes,
         }
@@ -167,7 +173,7 @@ def replay_records(pipeline: Pipeline, records, progress=None) -> None:
             pipeline.feed_can(can_batch, can_t)
             can_batch = []
         if rec.kind == Kind.UART_RX:
-            pipeline.feed_uart(rec.payload, rec.t_host)
+            pipeline.feed_uart(rec.payload, rec.t_host, rec.channel)
         elif rec.kind == Kind.CAN_RX:
             can_batch.append(unpack_frame(rec.payload))
             can_t = rec.t_host

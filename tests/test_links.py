@@ -1,6 +1,7 @@
 """One set of back-to-back tests, run against every link the emulated rig sits behind:
-a real pty (pyserial), python-can's virtual bus, an SLCAN adapter on a pty (python-can's
-slcan interface) and a socketcand server on 127.0.0.1 (python-can's socketcand interface)."""
+a real pty shared by the discs or one pty per disc (pyserial), python-can's virtual bus,
+an SLCAN adapter on a pty (python-can's slcan interface) and a socketcand server on
+127.0.0.1 (python-can's socketcand interface)."""
 
 import logging
 import struct
@@ -19,7 +20,7 @@ from rig.protocol.messages import AckResult, Command, Opcode
 
 logging.getLogger("can.interfaces.socketcand").setLevel(logging.ERROR)  # "Got incomplete message"
 
-LINKS = ["pty", "virtual", "slcan", "socketcand"]
+LINKS = ["pty", "ptys", "virtual", "slcan", "socketcand"]
 # python-can's slcan reads its port a byte at a time (a few thousand frames/s): at
 # 4 kHz three discs outrun it on a loaded machine, so its rig runs at 1 kHz.
 ODR = {"slcan": 1000.0}

@@ -8,7 +8,7 @@ from dataclasses import dataclass, field
 
 from .rig import EmulatedRig
 
-LINKS = ("pty", "virtual", "slcan", "socketcand")
+LINKS = ("pty", "ptys", "virtual", "slcan", "socketcand")
 
 
 @dataclass
@@ -24,6 +24,10 @@ class EmulatedLink:
 
         if self.kind == "pty":
             return SerialLink(self.connect["port"])
+        if self.kind == "ptys":
+            from ..transport.serial_link import MultiSerialLink
+
+            return MultiSerialLink(self.connect["ports"])
         return CanLink(**self.connect)
 
     def close(self) -> None:
@@ -42,6 +46,11 @@ def start(kind: str, rig: EmulatedRig, *, fd: bool | None = None, clock=time.mon
 
         emu = PtyEmulator(rig, clock=clock, t0=t0).start()
         return EmulatedLink(kind, emu, {"port": emu.path}, emu.path)
+    if kind == "ptys":  # one UART per disc
+        from .pty_link import PtyPerDiscEmulator
+
+        emu = PtyPerDiscEmulator(rig, clock=clock, t0=t0).start()
+        return EmulatedLink(kind, emu, {"ports": emu.paths}, " ".join(emu.paths))
     from .can_link import SlcanEmulator, SocketcandEmulator, VirtualCanEmulator
 
     if kind == "virtual":

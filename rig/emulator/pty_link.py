@@ -155,3 +155,74 @@ class PtyEmulator:
 
     def __exit__(self, *exc) -> None:
         self.close()
+
+
+class PtyPerDiscEmulator:
+    """The rig with one UART per disc, each on its own pty (as three USB-serial
+    adapters, one per disc MCU). `paths` lists them in node order."""
+
+    def __init__(self, rig: EmulatedRig, clock=time.monotonic, t0: float | None = None):
+        self.rig = rig
+        self.clock = clock
+        self.t0 = clock() if t0 is None else t0
+        self.ports = []
+        for _ in rig.nodes:
+            master, slave = os.openpty()
+            tty.setraw(slave)
+            os.set_blocking(master, False)
+            self.ports.append((master, slave, bytearray(), UartDecoder()))
+        self.paths = [os.ttyname(slave) for _, slave, _, _ in self.ports]
+        self.node_ids = [n.cfg.node for n in rig.nodes]
+        self.tx_dropped_bytes = 0
+        self.error: BaseException | None = None
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="pty-per-disc-emulator", daemon=True)
+
+    def now(self) -> float:
+        return self.clock() - self.t0
+
+    def start(self) -> PtyPerDiscEmulator:
+        for master, *_ in self.ports:
+            os.write(master, b"\x00")
+        self._thread.start()
+        return self
+
+    def _run(self) -> None:
+        try:
+            index = {n: i for i, n in enumerate(self.node_ids)}
+            while not self._stop.is_set():
+                now = self.now()
+                for em in self.rig.advance(now):
+                    q = self.ports[index[em.node]][2]
+                    if len(q) + len(em.message) > TX_QUEUE_BYTES:
+                        self.tx_dropped_bytes += len(em.message)
+                    else:
+                        q += frame(em.message)
+                for i, (master, _, q, dec) in enumerate(self.ports):
+                    if q:
+                        try:
+                            n = os.write(master, q)
+                        except (BlockingIOError, OSError):
+                            n = 0
+                        del q[:n]
+                    try:
+                        data = os.read(master, 4096)
+                    except (BlockingIOError, OSError):
+                        data = b""
+                    for header, msg in dec.feed(data, now) if data else []:
+                        self.rig.receive(now, header, msg, only=self.node_ids[i])
+                wait = min(max(self.rig.next_event_time() - self.now(), 0.0), MAX_WAIT_S)
+                select.select([m for m, *_ in self.ports], [], [], wait)
+        except BaseException as e:  # surfaced to the owner through .error
+            self.error = e
+
+    def close(self) -> None:
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(timeout=5)
+        for master, slave, _, _ in self.ports:
+            for fd in (master, slave):
+                try:
+                    os.close(fd)
+                except OSError:
+                    pass

@@ -45,12 +45,14 @@ class EmulatedRig:
         """True time of the next message any node will emit (for event-driven links)."""
         return min(n.next_emission_time() for n in self.nodes)
 
-    def receive(self, t: float, header: Header, msg: Message) -> None:
-        """A decoded message from the host arrives at every node at true time t."""
+    def receive(self, t: float, header: Header, msg: Message, only: int | None = None) -> None:
+        """A decoded message from the host arrives at true time t at every node (a shared
+        bus or port), or, with `only`, at that node alone (its own port)."""
         if not isinstance(msg, Command | TimesyncReq):
             return
         for node in self.nodes:
-            node.handle(t, msg, header.seq)
+            if only is None or node.cfg.node == only:
+                node.handle(t, msg, header.seq)
 
     def truth_table(self) -> TruthTable:
         """Truth of every node, merged in time order (the truth CSV's rows)."""

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import select
+
 import serial
 
 from ..protocol.uart import frame
@@ -43,3 +45,47 @@ class SerialLink:
 
     def close(self) -> None:
         self.port.close()
+
+
+class MultiSerialLink:
+    """Several serial ports as one link: one port per disc. Reads return
+    `[(channel, bytes), ...]`; a message to the nodes goes out on every port
+    (each node takes what is addressed to it)."""
+
+    kind = "uart"
+
+    def __init__(self, ports: list[str], baud: int = 3_000_000):
+        self.links: list[SerialLink] = []
+        try:
+            for p in ports:
+                self.links.append(SerialLink(p, baud))
+        except SerialLinkError:
+            self.close()
+            raise
+        self.port_name = ", ".join(ports)
+
+    def read(self) -> list[tuple[int, bytes]]:
+        out = []
+        try:
+            for ch, link in enumerate(self.links):
+                n = link.port.in_waiting
+                if n:
+                    out.append((ch, link.port.read(min(n, 1 << 16))))
+            if not out:
+                ready, _, _ = select.select([lk.port.fileno() for lk in self.links], [], [], READ_TIMEOUT_S)
+                for ch, link in enumerate(self.links):
+                    if link.port.fileno() in ready:
+                        data = link.port.read(max(1, link.port.in_waiting))
+                        if data:
+                            out.append((ch, data))
+        except (serial.SerialException, OSError, ValueError) as e:
+            raise SerialLinkError(f"serial ports {self.port_name!r} failed: {e}") from e
+        return out
+
+    def send_message(self, message: bytes) -> None:
+        for link in self.links:
+            link.send_message(message)
+
+    def close(self) -> None:
+        for link in self.links:
+            link.close()
