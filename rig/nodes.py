@@ -33,6 +33,12 @@ MAX_PENDING_BATCHES = 4096  # batches held while a node's DEVICE_INFO is still m
 MAX_SLEW = 1e-4  # s/s: how fast a change of the clock map enters the sample times (100 ppm)
 
 
+def _step_limit(st) -> float:
+    """Ticks by which a batch's start may miss the time its index implies before it
+    counts as a clock step: 5 sample periods (timestamp jitter is far below one)."""
+    return 5.0 * st.period_ticks
+
+
 def _signed32(x: int) -> int:
     x &= 0xFFFFFFFF
     return x - (1 << 32) if x & 0x80000000 else x
@@ -74,7 +80,9 @@ class NodeState:
     acks: list[Ack] = field(default_factory=list)
     timesync: list[tuple[TimesyncResp, float]] = field(default_factory=list)
     timesync_count: int = 0
-    slew_from: tuple[float, float, int] | None = None  # (t_dev, mapped host time, segment) of the last sample
+    slew_from: tuple[float, float, int] | None = None
+    period_ticks: float = 0.0  # sample period, from the last batch's span
+    clock_steps: int = 0  # (t_dev, mapped host time, segment) of the last sample
 
     def summary(self) -> dict:
         return {
@@ -83,6 +91,7 @@ class NodeState:
             "samples_lost": self.samples_lost,
             "messages_lost": self.messages_lost,
             "restarts": self.restarts,
+            "clock_steps": self.clock_steps,
             "samples_flagged": self.flagged,
             "mcu_samples_dropped": self.status.samples_dropped if self.status else None,
             "disc_axis": self.info.axis_name if self.info else None,
@@ -105,6 +114,8 @@ class NodeTracker:
         by_node: dict[int, list[SampleBatch]] = defaultdict(list)
         for h, m in received:
             st = self.state(h.node)
+            if isinstance(m, DeviceInfo) and h.seq == 0:
+                st.last_seq = None  # a node's first message after boot: its counter restarts
             self._count_seq(st, h.seq)
             if isinstance(m, SampleBatch):
                 if st.info is None:
@@ -126,7 +137,7 @@ class NodeTracker:
                 st.acks.append(m)
             elif isinstance(m, TimesyncResp):
                 self._timesync(st, m, t_host)
-        return [self._decode(self.nodes[n], bs) for n, bs in by_node.items()]
+        return [ns for n, bs in by_node.items() for ns in self._decode(self.nodes[n], bs)]
 
     def _timesync(self, st: NodeState, m: TimesyncResp, t_host: float) -> None:
         """A two-way exchange (SPEC 5.4): the request bounds the offset from below, the
@@ -148,17 +159,28 @@ class NodeTracker:
             st.messages_lost += (seq - st.last_seq - 1) & 0xFF
         st.last_seq = seq
 
-    def _decode(self, st: NodeState, batches: list[SampleBatch]) -> NodeSamples:
+    def _decode(self, st: NodeState, batches: list[SampleBatch]) -> list[NodeSamples]:
+        """New samples of one node: one NodeSamples per run between restarts (a node
+        that resets starts a new segment: its own clock map, its own estimator buffer)."""
         info = st.info
         assert info is not None
         hz = float(info.timestamp_hz)
-        fast = self._unwrap_fast(st, batches, hz)
-        if fast is not None:
-            t0u, idxu = fast
-        else:
-            t0u, idxu = self._unwrap_each(st, batches, hz)
-        d = decode_batches(batches, t0u, idxu)
-        return self._samples(st, d, hz)
+        out = []
+        while batches:
+            fast = self._unwrap_fast(st, batches, hz)
+            if fast is not None:
+                used, (t0u, idxu) = len(batches), fast
+            else:
+                used, t0u, idxu = self._unwrap_each(st, batches, hz)
+            if used:
+                out.append(self._samples(st, decode_batches(batches[:used], t0u, idxu), hz))
+            batches = batches[used:]
+            if batches:  # batches[0] starts after a restart
+                st.restarts += 1
+                st.segment += 1
+                st.clock.reset()
+                st.last_t0 = st.last_first = st.last_end_index = None
+        return out
 
     @staticmethod
     def _unwrap_fast(st: NodeState, batches: list[SampleBatch], hz: float):
@@ -175,6 +197,8 @@ class NodeTracker:
         di = ((raw[:, 1] - prev_i + (1 << 31)) & 0xFFFFFFFF) - (1 << 31)
         if (dt < 0).any() or (di < 0).any():
             return None
+        if st.period_ticks > 0 and (np.abs(dt - di * st.period_ticks) > _step_limit(st)).any():
+            return None  # a clock step among them: batch by batch
         t0u = st.last_t0 + np.cumsum(dt)
         idxu = st.last_first + np.cumsum(di)
         ends = idxu + raw[:, 3]
@@ -182,35 +206,45 @@ class NodeTracker:
         st.samples_lost += int(np.maximum(idxu - prev_end, 0).sum())
         st.frames += n
         st.last_t0, st.last_first, st.last_end_index = int(t0u[-1]), int(idxu[-1]), int(ends[-1])
+        multi = raw[:, 3] > 1
+        if multi.any():
+            j = int(np.flatnonzero(multi)[-1])
+            st.period_ticks = raw[j, 2] / (raw[j, 3] - 1)
         st.clock.observe_many((t0u + raw[:, 2]) / hz, t_host)
         return t0u, idxu
 
     @staticmethod
     def _unwrap_each(st: NodeState, batches: list[SampleBatch], hz: float):
+        """Batch by batch, up to (not including) the first that shows a restart: a time
+        or a sample index that went backwards. Returns (batches used, t0s, indices)."""
         t0u = np.empty(len(batches), dtype=np.int64)
         idxu = np.empty(len(batches), dtype=np.int64)
         for i, b in enumerate(batches):
-            st.frames += 1
             if st.last_t0 is None:
                 t0, first = b.t0, b.first_index
             else:
                 dt = _signed32(b.t0 - st.last_t0)
                 di = _signed32(b.first_index - st.last_first)
-                if dt < 0 or di < 0:  # the node restarted: a new segment
-                    st.restarts += 1
-                    st.segment += 1
+                if dt < 0 or di < 0:
+                    return i, t0u[:i], idxu[:i]
+                if st.period_ticks > 0 and abs(dt - di * st.period_ticks) > _step_limit(st):
+                    # The samples are consecutive but the time jumped: the node's clock
+                    # stepped. Its old map no longer holds: start the map again, and enter
+                    # the new one at once (no slewing across a step).
+                    st.clock_steps += 1
                     st.clock.reset()
-                    t0, first = b.t0, b.first_index
-                    st.last_end_index = None
-                else:
-                    t0, first = st.last_t0 + dt, st.last_first + di
+                    st.slew_from = None
+                t0, first = st.last_t0 + dt, st.last_first + di
+            st.frames += 1
             if st.last_end_index is not None and first > st.last_end_index:
                 st.samples_lost += first - st.last_end_index
             st.last_t0, st.last_first = t0, first
             st.last_end_index = first + b.n
+            if b.n > 1:
+                st.period_ticks = b.span / (b.n - 1)
             t0u[i], idxu[i] = t0, first
             st.clock.observe((t0 + b.span) / hz, b.t_host)
-        return t0u, idxu
+        return len(batches), t0u, idxu
 
     def _samples(self, st: NodeState, d, hz: float) -> NodeSamples:
         info = st.info

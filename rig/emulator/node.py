@@ -16,6 +16,7 @@ import numpy as np
 from ..protocol.messages import (
     ACCEL_BITS,
     BROADCAST_NODE,
+    FLAG_ENC_ERR,
     FLAG_SAT,
     Ack,
     AckResult,
@@ -82,6 +83,8 @@ class DiscNode:
         self.range_g = cfg.sensor.range_g
         self.next_status = 0.0
         self.next_info = 0.0
+        self.clock_step_s = 0.0  # faults: a jump of the MCU clock, or its restart at reset
+        self.encoder_faults: list[tuple[float, float]] = []  # faults: true-time windows of encoder errors
         self.fixed_axis = (0, 1, 2)[(cfg.node - 1) % 3]
         self._reply_t = 0.0
         self.replies: list[tuple[float, Message]] = []  # (emission time, message), not yet sent
@@ -91,7 +94,7 @@ class DiscNode:
     def ticks(self, t: np.ndarray | float, k0: int | None = None) -> np.ndarray:
         """MCU timer reading at true time t; with k0, the captures of samples k0.. (jittered)."""
         c = self.cfg
-        x = (np.asarray(t) * (1.0 + c.clock_ppm * 1e-6) + c.clock_offset_s) * c.timestamp_hz
+        x = (np.asarray(t) * (1.0 + c.clock_ppm * 1e-6) + c.clock_offset_s + self.clock_step_s) * c.timestamp_hz
         if c.clock_jitter_s > 0 and k0 is not None:
             x = x + c.clock_jitter_s * c.timestamp_hz * self._jitter.take(k0, len(x))
         return np.floor(x)
@@ -163,6 +166,10 @@ class DiscNode:
         sat = np.abs(raw) >= limit
         raw = np.clip(np.rint(raw), -limit, limit).astype(np.int64)
         flags = np.where(sat, FLAG_SAT, 0)
+        for t_a, t_b in self.encoder_faults:  # the encoder flags an error: the angle is garbage
+            bad = (t >= t_a) & (t < t_b)
+            flags = np.where(bad, flags | FLAG_ENC_ERR, flags)
+            angle = np.where(bad, (angle * 40503) & 0xFFFF, angle)
         self.k_abs += len(t)
         if self.record_truth:
             fixed = (f[:, self.fixed_axis] * (1.0 + s.scale_error) + error
@@ -243,6 +250,22 @@ class DiscNode:
         return [(te, self._msg(m() if callable(m) else m)) for te, _, m in events]
 
     # ------------------------------------------------------------ commands
+
+    # ------------------------------------------------------------ faults
+
+    def reset(self, t: float) -> None:
+        """The MCU resets at true time t: its timer, sample counter and message counter
+        restart from zero, queued replies are lost, and it boots (DEVICE_INFO first)."""
+        c = self.cfg
+        self.clock_step_s = -(t * (1.0 + c.clock_ppm * 1e-6) + c.clock_offset_s)  # ticks restart at 0
+        self.index, self.seq, self.replies = 0, 0, []
+        self.k_next = self._samples_by(t)  # samples before the reset are gone with it
+        self.next_info = self.next_status = t
+        self.streaming = self.rig.autostart
+
+    def step_clock(self, seconds: float) -> None:
+        """The MCU clock jumps (a faulty timer, a debugger halt): device time steps."""
+        self.clock_step_s += seconds
 
     def handle(self, t: float, cmd: Command | TimesyncReq, cmd_seq: int) -> None:
         """React to a message from the host arriving at true time t; the replies go out
