@@ -1,9 +1,10 @@
-"""Command line: `rig simulate | replay | run | emulate`."""
+"""Command line: `rig simulate | replay | report | run | ctl | emulate | screenshot`."""
 
 from __future__ import annotations
 
 import argparse
 import json
+import math
 import shlex
 import signal
 import sys
@@ -15,6 +16,31 @@ from . import __version__
 
 class UsageError(Exception):
     """Bad input from the user: printed as one clear line, exit status 2."""
+
+
+def _writable(*paths) -> None:
+    """Refuse, before any work, an output whose folder does not exist."""
+    for p in paths:
+        if p is None:
+            continue
+        parent = Path(p).resolve().parent
+        if not parent.is_dir():
+            raise UsageError(f"{p}: folder {parent} does not exist")
+
+
+def _json_safe(x):
+    """NaN and infinities are not JSON: write them as null."""
+    if isinstance(x, float):
+        return x if math.isfinite(x) else None
+    if isinstance(x, dict):
+        return {k: _json_safe(v) for k, v in x.items()}
+    if isinstance(x, list | tuple):
+        return [_json_safe(v) for v in x]
+    return x
+
+
+def _dump_json(path, data) -> None:
+    Path(path).write_text(json.dumps(_json_safe(data), indent=2) + "\n")
 
 
 def _motion_and_rig(args):
@@ -63,7 +89,7 @@ def _write_outputs(args, pipeline) -> dict:
     if getattr(args, "estimates", None):
         write_estimates_csv(args.estimates, pipeline.estimates(), args.method)
     if getattr(args, "summary", None):
-        Path(args.summary).write_text(json.dumps(summary, indent=2) + "\n")
+        _dump_json(args.summary, summary)
     return summary
 
 
@@ -89,6 +115,7 @@ def cmd_simulate(args) -> int:
 
     if args.duration <= 0:
         raise UsageError("--duration must be > 0")
+    _writable(args.out, args.truth, args.raw_uart)
     motion, cfg = _motion_and_rig(args)
     if args.duration > (motion.duration or float("inf")) + 1e-9:
         print(f"note: the motion ends at {motion.duration} s; its last state is held", file=sys.stderr)
@@ -155,6 +182,7 @@ def cmd_replay(args) -> int:
 
     if sum(bool(x) for x in (args.capture, args.raw_uart, args.can_log)) != 1:
         raise UsageError("replay needs one of: a CAPTURE, --raw-uart FILE, --can-log FILE")
+    _writable(args.estimates, args.summary, args.rrd)
     pipeline = Pipeline(rerun=_rerun_sink(args))
     start = time.monotonic()
     try:
@@ -257,6 +285,7 @@ def cmd_run(args) -> int:
     from .host import Session
     from .pipeline import Pipeline
 
+    _writable(args.record, args.rrd, args.estimates, args.summary, args.truth_json)
     emulated = None
     clock_t0 = time.monotonic()
     if args.emulate:
@@ -307,6 +336,10 @@ def cmd_run(args) -> int:
         if emulated.error is not None:
             raise emulated.error
         _print_truth_summary(pipeline, emulated.emulator.rig, args)
+    if summary["frames_ok"] == 0 and not interrupted:
+        print(f"rig run: error: nothing received from {where}: check the port or channel, its bit rate, "
+              "and that the rig is powered and streaming", file=sys.stderr)  # fmt: skip
+        return 1
     if args.rrd and sink is not None:
         print(f"rerun recording: {Path(args.rrd).resolve()}")
         print(f"open it with:    {shlex.quote(sys.executable)} -m rerun {shlex.quote(args.rrd)}")
@@ -325,7 +358,7 @@ def _print_truth_summary(pipeline, rig, args) -> None:
     print(f"\nestimate error against the emulator's truth ({cmp['rows']} valid rows), m/s^2 and rad/s:")
     print(format_table(cmp))
     if args.truth_json:
-        Path(args.truth_json).write_text(json.dumps(cmp, indent=2) + "\n")
+        _dump_json(args.truth_json, cmp)
 
 
 # ------------------------------------------------------------------ report
@@ -338,14 +371,17 @@ def cmd_report(args) -> int:
     for path in (args.capture, args.truth):
         if not Path(path).is_file():
             raise UsageError(f"{path}: no such file")
+    _writable(args.json)
     try:
         est = OnlineEstimator(out_rate_hz=args.out_rate, turns=args.turns, model=args.model)
         rep, text = report(args.capture, args.truth, args.plots, est)
+    except UnicodeDecodeError as e:
+        raise UsageError(f"{args.truth}: not a truth CSV (binary data)") from e
     except ValueError as e:
         raise UsageError(str(e)) from e
     print(text)
     if args.json:
-        Path(args.json).write_text(json.dumps(rep, indent=2) + "\n")
+        _dump_json(args.json, rep)
     if args.plots:
         print(f"plots: {', '.join(rep['plots'])}")
     return 0
@@ -372,7 +408,7 @@ def cmd_emulate(args) -> int:
         "ptys": "rig run " + " ".join(f"--serial {p}" for p in c.get("ports", [])),
         "slcan": f"rig run --interface slcan --channel {c.get('channel')} --bitrate 1000000"
         + (" --fd --data-bitrate 5000000" if c.get("fd") else ""),
-        "socketcand": f"rig run --interface socketcand --channel can0 (host 127.0.0.1, port {c.get('port')})",
+        "socketcand": f"rig run --can socketcand:can0 --can-arg host=127.0.0.1 --can-arg port={c.get('port')}",
     }[args.link]
     print(f"emulated rig ({args.scenario or args.trajectory}) on {args.link}: {emulated.where}", flush=True)
     print(f"connect with: {hint}", flush=True)
@@ -414,6 +450,8 @@ def cmd_ctl(args) -> int:
         cmd_args = struct.pack("<f", value)
     else:
         cmd_args = b""
+    if args.node is not None and not 1 <= args.node <= 127:
+        raise UsageError(f"--node {args.node}: node ids are 1..127 (leave it out for every node)")
     link, where = _host_link(args)
     pipeline = Pipeline()
     session = Session(link, pipeline, status_line=False, timesync=False)
@@ -452,6 +490,13 @@ def cmd_ctl(args) -> int:
 def cmd_screenshot(args) -> int:
     from .screenshot import screenshot
 
+    _writable(args.out)
+    try:
+        with open(args.rrd, "rb") as fh:
+            if fh.read(3) != b"RRF":
+                raise UsageError(f"{args.rrd}: not a rerun recording (.rrd)")
+    except FileNotFoundError as e:
+        raise UsageError(f"{args.rrd}: no such file") from e
     try:
         out = screenshot(args.rrd, args.out, args.size)
     except (FileNotFoundError, RuntimeError) as e:
@@ -502,15 +547,15 @@ def _add_outputs(p: argparse.ArgumentParser) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="rig", description=__doc__.split("\n")[0] + " " + (
-        "Bench software for a gyro-free IMU made of three spinning discs."))  # fmt: skip
+    p = argparse.ArgumentParser(prog="rig", description="Bench software for a gyro-free IMU made of three "
+                                "spinning discs: simulate, replay, report, run, ctl, emulate, screenshot.")  # fmt: skip
     p.add_argument("--version", action="version", version=f"rig {__version__}")
     sub = p.add_subparsers(dest="command", required=True)
 
     s = sub.add_parser("simulate", help="run the emulated rig offline into a capture and a truth file")
     _add_motion(s)
     s.add_argument("--duration", type=float, required=True, help="seconds of emulated time")
-    s.add_argument("--seed", type=int, default=0)
+    s.add_argument("--seed", type=int, default=0, help="emulator seed: the same seed, the same run (default 0)")
     s.add_argument("--out", required=True, help="capture file to write")
     s.add_argument("--truth", help="truth CSV to write")
     s.add_argument("--raw-uart", help="also write the exact UART byte stream")
@@ -530,7 +575,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="serial port or pyserial URL; repeat it for one port per disc")
     g.add_argument("--can", metavar="INTERFACE:CHANNEL", help="python-can interface and channel, e.g. socketcan:can0")
     g.add_argument("--emulate", metavar="SCENARIO", help="run the emulated rig behind --link")
-    u.add_argument("--baud", type=int, default=3_000_000)
+    u.add_argument("--baud", type=int, default=3_000_000, help="serial bit rate (default 3000000)")
     _add_can(u)
     u.add_argument("--link", choices=("pty", "ptys", "virtual", "slcan", "socketcand"), default="pty",
                    help="with --emulate: the link the emulated rig sits behind: pty (one shared UART), ptys "
@@ -557,12 +602,14 @@ def build_parser() -> argparse.ArgumentParser:
     rp.set_defaults(func=cmd_report)
 
     e = sub.add_parser("emulate", help="run the emulated prototype alone and print where to connect")
-    e.add_argument("--link", choices=("pty", "ptys", "virtual", "slcan", "socketcand"), default="pty")
+    e.add_argument("--link", choices=("pty", "ptys", "virtual", "slcan", "socketcand"), default="pty",
+                   help="pty: one shared UART; ptys: one UART per disc; slcan: an SLCAN adapter on a pty; "
+                   "socketcand: a server on 127.0.0.1 (default pty)")
     e.add_argument("--fd", action="store_true", help="CAN FD (slcan)")
-    e.add_argument("--scenario", default="static")
-    e.add_argument("--trajectory", type=Path)
+    e.add_argument("--scenario", default="static", help="built-in motion (default static): see rig simulate --help")
+    e.add_argument("--trajectory", type=Path, help="trajectory CSV: t,fx,fy,fz,wx,wy,wz")
     e.add_argument("--config", type=Path, help="rig configuration TOML (examples/*.toml)")
-    e.add_argument("--seed", type=int, default=0)
+    e.add_argument("--seed", type=int, default=0, help="emulator seed (default 0)")
     e.add_argument("--duration", type=float, help="stop after this many seconds (default: Ctrl-C)")
     e.set_defaults(func=cmd_emulate)
     c = sub.add_parser("ctl", help="send one command to the nodes and wait for the ACK",
@@ -573,7 +620,7 @@ def build_parser() -> argparse.ArgumentParser:
     cg = c.add_mutually_exclusive_group()
     cg.add_argument("--serial", metavar="PORT", help="serial port or pyserial URL")
     cg.add_argument("--can", metavar="INTERFACE:CHANNEL", help="python-can interface and channel")
-    c.add_argument("--baud", type=int, default=3_000_000)
+    c.add_argument("--baud", type=int, default=3_000_000, help="serial bit rate (default 3000000)")
     _add_can(c)
     c.add_argument("--node", type=int, help="node id (default: every node)")
     c.add_argument("--timeout", type=float, default=0.5, help="seconds to wait for each ACK (default 0.5)")

@@ -31,6 +31,7 @@ from .timesync import ClockMap
 TWO_PI = 2.0 * math.pi
 MAX_PENDING_BATCHES = 4096  # batches held while a node's DEVICE_INFO is still missing
 MAX_SLEW = 1e-4  # s/s: how fast a change of the clock map enters the sample times (100 ppm)
+MAX_SLEW_ERROR = 0.005  # s: a larger change is stepped (a false gap once) rather than slewed for minutes
 
 
 def _step_limit(st) -> float:
@@ -279,6 +280,8 @@ class NodeTracker:
         if st.slew_from is not None and st.slew_from[2] == st.segment:
             t_prev, h_prev, _ = st.slew_from
             e0 = h_prev - float(st.clock.to_host(np.array([t_prev]))[0])
+            if abs(e0) > MAX_SLEW_ERROR:  # far off (a first estimate, a backlog): step, as NTP does
+                e0 = 0.0
             left = np.maximum(abs(e0) - MAX_SLEW * (t_dev - t_prev), 0.0)
             out = target + math.copysign(1.0, e0) * left
         else:

@@ -25,6 +25,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+OUTLIER_S = 0.002  # a bin this far above the line was delayed throughout: left out of the fit
+
 
 @dataclass
 class _Bin:
@@ -133,6 +135,11 @@ class ClockMap:
         self.t_ref = float(t[-1])
         drift, off = np.polyfit(t - self.t_ref, v, 1)
         resid = v - (off + drift * (t - self.t_ref))
+        late = resid > OUTLIER_S  # bins whose every message was delayed (a backlog, a stall)
+        if late.any() and (~late).sum() >= 4:
+            t, v = t[~late], v[~late]
+            drift, off = np.polyfit(t - self.t_ref, v, 1)
+            resid = v - (off + drift * (t - self.t_ref))
         self.residual = float(np.sqrt(np.mean(resid**2)))
         if not gaps:
             # One-way only: every bin is an upper bound, so the line goes under all of them.

@@ -119,10 +119,12 @@ class Trajectory(Motion):
                         f"{path}: header must start with {','.join(TRAJECTORY_COLUMNS)}, got {','.join(header)}"
                     )
                 table = np.loadtxt(fh, delimiter=",", ndmin=2, usecols=range(7))
+        except FileNotFoundError as e:
+            raise TrajectoryError(f"{path}: no such file") from e
         except (OSError, ValueError) as e:
             if isinstance(e, TrajectoryError):
                 raise
-            raise TrajectoryError(f"{path}: {e}") from e
+            raise TrajectoryError(f"{path}: {e} (data rows count from 0 after the header)") from e
         try:
             return cls(table)
         except TrajectoryError as e:

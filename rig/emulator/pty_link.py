@@ -4,7 +4,7 @@ The emulator writes UART frames to the pty's master side; any program opens
 the slave side (`path`) as it would open a USB-serial adapter. Like a real
 UART, the emulator never blocks. A pty buffers only a few KiB, much less
 than a USB-serial adapter and the kernel's tty layer do, so the emulator
-keeps its own bounded queue of `TX_QUEUE_BYTES` in front of it (about 2 s at
+keeps its own bounded queue of `TX_QUEUE_BYTES` in front of it (under 1 s at
 full rate); bytes that overflow it are dropped and counted
 (`tx_dropped_bytes`), and the host sees the CRC errors and the gaps.
 """
@@ -23,7 +23,7 @@ from .rig import EmulatedRig
 
 TICK_S = 0.0005  # while bytes wait for room in the pty
 MAX_WAIT_S = 0.001  # longest sleep: the clock may run faster than real time (tests)
-TX_QUEUE_BYTES = 256 * 1024
+TX_QUEUE_BYTES = 64 * 1024  # about 0.9 s of three discs at 4 kHz
 
 
 class PtyEmulator:

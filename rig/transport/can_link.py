@@ -7,6 +7,7 @@ go to `can.Bus`; left out, python-can reads its own configuration file
 
 from __future__ import annotations
 
+import logging
 import struct
 
 import can
@@ -52,6 +53,11 @@ class CanLink:
         args.update(kwargs)
         self.fd = fd
         self.name = f"{interface or 'python-can config'}:{channel or ''}"
+        if interface == "socketcand":
+            # python-can's socketcand client warns on every partial TCP read and every
+            # refused connect; the outcome (data, or an error) is what a user needs.
+            logging.getLogger("can.interfaces.socketcand").setLevel(logging.ERROR)
+            logging.getLogger("can.interfaces.socketcand.socketcand").setLevel(logging.ERROR)
         try:
             self.bus = can.Bus(**args)
         except (can.CanError, OSError, ValueError, ImportError, TypeError) as e:

@@ -24,7 +24,13 @@ class SerialLink:
             self.port = serial.serial_for_url(port, baudrate=baud, timeout=READ_TIMEOUT_S,
                                               write_timeout=1.0)  # fmt: skip
         except (serial.SerialException, ValueError) as e:
-            raise SerialLinkError(f"cannot open serial port {port!r}: {e}") from e
+            why = e.args[1] if len(e.args) > 1 and isinstance(e.args[1], str) else str(e)
+            raise SerialLinkError(f"cannot open serial port {port!r}: {why}") from e
+        # What waited in the port's buffers was sent before this session: start from live data.
+        try:
+            self.port.reset_input_buffer()
+        except (serial.SerialException, OSError):
+            pass
 
     def read(self) -> bytes:
         """Whatever arrived, waiting at most READ_TIMEOUT_S for the first byte."""
