@@ -394,7 +394,7 @@ def test_duplicate_memory_ends_with_the_timeout():
     assert len(dec.feed(fr, t_host=REASSEMBLY_TIMEOUT * 2)) == 1  # the same message again, much later
 
 
-def test_foreign_frames_are_counted_and_ignored():
+def test_foreign_frames_and_bus_errors_are_counted_and_ignored():
     cid, data = segment(encode(Status(1), 0), True)[0]
     dec = CanDecoder()
     assert dec.feed_frame(cid, data, extended=False) is None
@@ -403,7 +403,7 @@ def test_foreign_frames_are_counted_and_ignored():
     assert dec.feed_frame(cid | 1 << 10, data) is None  # a reserved bit
     assert dec.feed_frame(cid, data[:48]) is None  # a valid FD length, not this protocol's
     assert dec.feed_frame(cid, b"") is None
-    assert dec.counts == {"foreign": 6} and dec.frames_dropped == 6
+    assert dec.counts == {"foreign": 5, "bus_error": 1} and dec.frames_dropped == 6
     assert dec.feed_frame(cid, data) is not None
 
 

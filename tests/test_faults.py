@@ -193,3 +193,48 @@ def test_disc_stall_and_restart(fault_table):
     assert rec < 4.0 and _accuracy_after(rig, p, FAULT_AT + rec + 0.2) < 2e-3
     fault_table.append(("disc 1 stalls 1.5 s, restarts", "speed 0 then 100 rad/s", "rows invalid while stalled",
                        f"{rec:.2f} s"))  # fmt: skip
+
+
+def test_can_bus_errors_are_counted_and_survived(fault_table):
+    from rig.emulator import links
+    from rig.host import Session
+
+    rig = EmulatedRig(default_rig(), Static(), seed=2)
+    el = links.start("socketcand", rig)
+    link = el.open_host_link()
+    p = Pipeline()
+    session = Session(link, p, t0=el.emulator.t0, status_line=False)
+    session.start_streaming()
+    session.run(1.5)
+    el.emulator.inject_bus_errors(25)
+    session.run(2.5)
+    link.close()
+    el.close()
+    p.finish()
+    s = p.summary()
+    assert s["rejected_by_verdict"].get("bus_error") == 25
+    e = p.estimates()
+    assert e.valid[e.t > e.t[-1] - 1.0].mean() > 0.95  # streaming carried on
+    fault_table.append(("CAN bus errors (socketcand)", "25 error frames", "bus_error 25", "none needed"))
+
+
+def test_a_node_speaking_another_protocol_version_is_named(capsys, fault_table):
+    from rig.cli import _print_link_summary
+    from rig.protocol.messages import MsgType, Status, pack_message
+
+    p = Pipeline()
+    p.feed_uart(frame(pack_message(MsgType.STATUS, 3, 0, Status(3).payload(), version=2)), 0.1)
+    s = p.summary()
+    assert s["unknown_versions"] == {"3": 2} and s["rejected_by_verdict"] == {"unknown_version": 1}
+    _print_link_summary(s)
+    assert "node 3 speaks protocol version 2, this host speaks 1" in capsys.readouterr().err
+    fault_table.append(("node speaks protocol 2", "one STATUS, version 2", "unknown_version 1, node named", "-"))
+
+
+def test_a_capture_of_another_format_version_is_refused(tmp_path, capsys):
+    from rig.cli import main
+
+    p = tmp_path / "future.rigcap"
+    p.write_bytes(b"RIGCAP\x00\x02" + b"\x02\x00\x00\x00{}")
+    assert main(["replay", str(p)]) == 2
+    assert "capture format 0.2, this rig reads 0.1" in capsys.readouterr().err

@@ -367,6 +367,14 @@ class SocketcandEmulator(_CanEmulator):
                 self.tx_dropped_frames += 1
         self._flush()
 
+    def inject_bus_errors(self, count: int) -> None:
+        """Faults: the bus reports errors (socketcand's `< error ... >`: python-can gives
+        the host an error frame for each)."""
+        now = time.time()
+        stamp = f"{int(now)}.{int((now % 1) * 1e6):06d}"
+        for _ in range(count):
+            self._out.push(f"< error 20000004 {stamp} >".encode())
+
     def close(self) -> None:
         super().close()
         self._drop_client()

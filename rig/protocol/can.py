@@ -174,7 +174,7 @@ class _Rx:
 # Verdicts that cost a message (each lost message gets exactly one) and those given to single frames.
 MESSAGE_VERDICTS = ("missing_start", "missing_end", "timeout", "toggle", "length", "crc", "id_mismatch",
                     "unknown_version", "unknown_type", "malformed", "truncated")  # fmt: skip
-FRAME_VERDICTS = ("foreign", "duplicate")
+FRAME_VERDICTS = ("bus_error", "foreign", "duplicate")
 
 
 class CanDecoder:
@@ -247,7 +247,10 @@ class CanDecoder:
         self.frames_in += 1
         data = bytes(data)
         size = len(data)
-        if not extended or remote or error or size not in FRAME_SIZES or parse_id(can_id) is None:
+        if error:
+            self._frame_verdict("bus_error", "error frame reported by the CAN controller")
+            return None
+        if not extended or remote or size not in FRAME_SIZES or parse_id(can_id) is None:
             self._frame_verdict("foreign", f"frame 0x{can_id:x}, {size} bytes: not of this protocol")
             return None
         self.expire(t_host)  # O(1) unless something expired: the oldest identifier comes first
