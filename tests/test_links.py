@@ -107,3 +107,21 @@ def test_replay_of_the_capture_equals_the_live_estimates(connected):
     assert np.array_equal(back.t, live.t) and np.array_equal(back.f, live.f, equal_nan=True)
     assert np.array_equal(back.w, live.w, equal_nan=True)
     assert again.summary()["samples"] == pipeline.summary()["samples"]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("kind", ["pty", "slcan", "socketcand"])
+def test_rig_run_records_and_rig_replay_reproduces_it(kind, tmp_path):
+    """The command line itself: `rig run` live over the link, recording; `rig replay` of
+    the capture writes the very same estimates CSV."""
+    from rig.cli import main
+
+    live, again, cap = tmp_path / "live.csv", tmp_path / "replay.csv", tmp_path / "c.rigcap"
+    args = ["run", "--emulate", "static:5,3", "--link", kind, "--duration", "3", "--record", str(cap),
+            "--estimates", str(live)]  # fmt: skip
+    if kind == "slcan":  # python-can's slcan reader is slow (see ODR): the paper's 64 Hz rig
+        args += ["--config", "examples/paper.toml"]
+    assert main(args) == 0
+    assert main(["replay", str(cap), "--estimates", str(again)]) == 0
+    assert live.read_bytes() == again.read_bytes()
+    assert len(live.read_text().splitlines()) > 100
