@@ -38,7 +38,7 @@ def test_ack_nack_and_timeout(where, capsys):
 
 
 def test_info_from_every_node(where, capsys):
-    assert main(["ctl", *where, "info", "--timeout", "3"]) == 0
+    assert main(["ctl", *where, "info", "--timeout", "3", "--discover", "2.5"]) == 0
     lines = [json.loads(x) for x in capsys.readouterr().out.strip().splitlines()]
     assert sorted(x["node"] for x in lines) == [1, 2, 3]
     assert sorted(x["info"]["disc_axis"] for x in lines) == [0, 1, 2]

@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from rig.estimator.demod import four_point, least_squares, unwrap
+from rig.estimator.demod import MODELS, four_point, least_squares, unwrap, unwrap_turns
 
 W = 100.0  # rad/s
 
@@ -93,3 +93,91 @@ def test_unwrap_across_a_long_gap_uses_the_rate():
     true = 0.5 + W * t
     got = unwrap(np.mod(true, 2 * math.pi), t, rate_hint=W)
     assert np.allclose(got, true)
+
+
+def _reference_fit(t, phi, a, t_c, turns, model):
+    """Straightforward least squares for one window: the samples, H, np.linalg.lstsq."""
+    phi_c = np.interp(t_c, t, phi)
+    half = math.pi * turns
+    sel = (phi >= phi_c - half) & (phi < phi_c + half)
+    tau, ph = t[sel] - t_c, phi[sel]
+    g = {"c": np.cos(ph), "s": np.sin(ph), "1": np.ones(len(ph))}
+    h = np.column_stack([g[name] * tau**m for name, m in MODELS[model]])
+    x, *_ = np.linalg.lstsq(h, a[sel], rcond=None)
+    res = a[sel] - h @ x
+    sigma2 = res @ res / (len(res) - h.shape[1])
+    cov = np.linalg.inv(h.T @ h)
+    return x, sigma2, cov, int(sel.sum())
+
+
+def _free_running(rng, odr=4000.0, dur=1.5):
+    t = np.arange(0, dur, 1 / odr)
+    t = t + rng.uniform(0, 0.3 / odr, len(t))  # jitter
+    phi = 0.3 + W * t + 2.0 * t**2  # the disc speeds up a little
+    f1, f2 = 1.5 + 0.4 * t, -0.7 + 0.2 * np.sin(3 * t)
+    a = f1 * np.cos(phi) + f2 * np.sin(phi) - 50.0 + 0.3 * t + 0.01 * rng.standard_normal(len(t))
+    return t, phi, a, np.zeros(len(t), bool)
+
+
+@pytest.mark.parametrize("model", list(MODELS))
+def test_least_squares_equals_a_direct_fit_of_each_window(rng, model):
+    # The running-sum fast path against the plain fit, window by window.
+    t, phi, a, bad = _free_running(rng)
+    turns = 3.0 if model in ("full", "quadratic") else 1.0  # (a 1-turn quadratic fit is ill-conditioned)
+    t_out = np.array([0.3, 0.31234, 0.5, 0.7499, 0.75, 0.7501, 1.0, 1.2])  # across time-origin grid lines
+    r = least_squares(t, phi, a, bad, t_out, turns, model=model)
+    assert r.valid.all()
+    for i, t_c in enumerate(t_out):
+        x, sigma2, cov, n = _reference_fit(t, phi, a, t_c, turns, model)
+        assert r.n[i] == n
+        assert [r.f1[i], r.f2[i], r.dc[i]] == pytest.approx(x[:3], abs=1e-9)
+        assert r.sigma[i] == pytest.approx(math.sqrt(sigma2), rel=1e-6)
+        assert [r.h_f1[i], r.h_f2[i]] == pytest.approx([cov[0, 0], cov[1, 1]], rel=1e-6)
+        want = [sigma2 * cov[0, 0], sigma2 * cov[2, 2], sigma2 * cov[0, 1]]
+        assert [r.var_f1[i], r.var_dc[i], r.cov_f12[i]] == pytest.approx(want, rel=1e-5, abs=1e-15)
+
+
+def test_least_squares_does_not_depend_on_how_rows_and_samples_are_split(rng):
+    # Live and replay cut the stream differently: each row must come out bit for bit the same.
+    t, phi, a, bad = _free_running(rng, dur=2.0)
+    bad[int(np.searchsorted(t, 1.3))] = True
+    keep = (t < 0.9) | (t > 0.905)  # a gap
+    t, phi, a, bad = t[keep], phi[keep], a[keep], bad[keep]
+    t_out = np.arange(0.2, 1.8, 0.005)
+    whole = least_squares(t, phi, a, bad, t_out, 3.0, model="quadratic", max_gap_s=3 / 4000)
+    assert 0 < whole.valid.sum() < len(t_out)
+    for n_rows in (1, 7, 50):
+        for s in range(0, len(t_out), n_rows):
+            rows = slice(s, s + n_rows)
+            lo, hi = np.searchsorted(t, [t_out[rows][0] - 0.15, t_out[rows][-1] + 0.15])
+            part = least_squares(t[lo:hi], phi[lo:hi], a[lo:hi], bad[lo:hi], t_out[rows], 3.0,
+                                 model="quadratic", max_gap_s=3 / 4000)  # fmt: skip
+            assert np.array_equal(part.valid, whole.valid[rows])
+            for name in ("f1", "f2", "dc", "sigma", "h_f1", "var_dc"):
+                assert np.array_equal(getattr(part, name), getattr(whole, name)[rows], equal_nan=True), name
+
+
+def test_four_point_interpolation_is_the_cubic_through_four_samples(rng):
+    t, phi, a, bad = _free_running(rng, odr=3917.0, dur=0.3)
+    r = four_point(t, phi, a, bad)
+    for i in (0, len(r.k) // 2, len(r.k) - 1):
+        vals = []
+        for kk in (r.k[i], r.k[i] - 2):
+            target = kk * math.pi / 2
+            j = int(np.searchsorted(phi, target))
+            near = slice(j - 2, j + 2)  # the four samples around the crossing
+            vals.append(np.polyval(np.polyfit(phi[near] - target, a[near], 3), 0.0))
+        sign = 1.0 if r.k[i] % 4 < 2 else -1.0
+        assert r.value[i] == pytest.approx(sign * (vals[0] - vals[1]) / 2, abs=1e-9)
+        assert r.dc[i] == pytest.approx((vals[0] + vals[1]) / 2, abs=1e-9)
+
+
+def test_unwrap_in_pieces_equals_unwrap_at_once(rng):
+    t = np.sort(rng.uniform(0, 1, 3000))
+    true = 0.5 + W * t
+    angle = np.mod(true, 2 * math.pi)
+    whole = unwrap_turns(angle, t, rate_hint=W)
+    assert np.allclose(angle + 2 * math.pi * whole, true)
+    cut = 1234
+    rest = unwrap_turns(angle[cut:], t[cut:], angle[cut - 1], int(whole[cut - 1]), t[cut - 1], W)
+    assert np.array_equal(rest, whole[cut:])

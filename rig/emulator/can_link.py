@@ -288,9 +288,8 @@ class SocketcandEmulator(_CanEmulator):
             conn, _ = self.server.accept()
         except BlockingIOError:
             return
-        if self.client is not None:  # one client at a time, as socketcand per bus
-            conn.close()
-            return
+        if self.client is not None:  # one client at a time: the newest (the old one may be gone
+            self._drop_client()  # without our having seen it yet)
         conn.setblocking(False)
         self.client, self.state, self._in = conn, "idle", bytearray()
         self._out = _QueuedWriter()

@@ -24,6 +24,7 @@ from .rig import EmulatedRig
 TICK_S = 0.0005  # while bytes wait for room in the pty
 MAX_WAIT_S = 0.001  # longest sleep: the clock may run faster than real time (tests)
 TX_QUEUE_BYTES = 64 * 1024  # about 0.9 s of three discs at 4 kHz
+IDLE_DROP_S = 1.0  # s of real time without a byte taken: nobody is reading
 
 
 class PtyEmulator:
@@ -42,6 +43,7 @@ class PtyEmulator:
         self.tx_dropped_bytes = 0
         self.bytes_written = 0
         self._queue = bytearray()
+        self._last_drain = time.monotonic()  # real time: a test's clock may run faster
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, name="pty-emulator", daemon=True)
         self.error: BaseException | None = None
@@ -83,12 +85,19 @@ class PtyEmulator:
         return self
 
     def _write(self, data: bytes) -> None:
+        # Nobody has read for a while: nobody is listening. A UART does not keep what
+        # nobody heard, so neither does the emulator (a host that connects later starts
+        # from live data, not from a backlog).
+        if self._queue and time.monotonic() - self._last_drain > IDLE_DROP_S:
+            self.tx_dropped_bytes += len(self._queue)
+            self._queue.clear()
         room = TX_QUEUE_BYTES - len(self._queue)
         if len(data) > room:
             self.tx_dropped_bytes += len(data) - room
             data = data[:room]
         self._queue += data
         if not self._queue:
+            self._last_drain = time.monotonic()
             return
         try:
             n = os.write(self.master, self._queue)
@@ -99,6 +108,8 @@ class PtyEmulator:
                 raise
             n = 0
         self.bytes_written += n
+        if n:
+            self._last_drain = time.monotonic()
         del self._queue[:n]
 
     def _read_commands(self, now: float) -> None:

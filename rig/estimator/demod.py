@@ -16,6 +16,7 @@ acceleration a, and `bad` flags.
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -35,19 +36,25 @@ def unwrap_turns(angle: np.ndarray, t: np.ndarray, prev_angle: float | None = No
     taken from `rate_hint` (rad/s) times the gap; without a hint the
     nearest-branch rule applies.
     """
-    if prev_angle is not None:
-        angle = np.concatenate(([prev_angle], angle))
-        t = np.concatenate(([prev_t], t))
-    raw = np.diff(angle)
+    n = len(angle)
+    if prev_angle is None:  # the first sample keeps prev_turns
+        raw, dt = angle[1:] - angle[:-1], t[1:] - t[:-1]
+    else:  # steps from the previous sample into each
+        raw, dt = np.empty(n), np.empty(n)
+        if n:
+            raw[0], dt[0] = angle[0] - prev_angle, t[0] - prev_t
+            np.subtract(angle[1:], angle[:-1], out=raw[1:])
+            np.subtract(t[1:], t[:-1], out=dt[1:])
     d = (raw + math.pi) % TWO_PI - math.pi  # nearest branch, (-pi, pi]
     if rate_hint is not None and len(d):
-        expect = rate_hint * np.diff(t)
+        expect = rate_hint * dt
         far = np.abs(expect) > HALF_PI
         if far.any():
             d[far] += TWO_PI * np.round((expect[far] - d[far]) / TWO_PI)
     wraps = np.rint((d - raw) / TWO_PI).astype(np.int64)
-    turns = prev_turns + np.concatenate(([0], np.cumsum(wraps)))
-    return turns[1:] if prev_angle is not None else turns
+    turns = np.full(n, prev_turns, dtype=np.int64)
+    turns[n - len(wraps):] += np.cumsum(wraps)
+    return turns
 
 
 def unwrap(angle: np.ndarray, t: np.ndarray, prev_phase: float | None = None,
@@ -70,12 +77,70 @@ MODELS: dict[str, tuple[tuple[str, int], ...]] = {
     "quadratic": (("c", 0), ("s", 0), ("1", 0), ("1", 1), ("c", 1), ("s", 1), ("1", 2), ("c", 2), ("s", 2)),
 }
 ANCHOR_S = 0.25  # local time origins on this fixed grid keep sums well conditioned and chunk-independent
-_PRODUCTS = ("cc", "cs", "ss", "c", "s", "1", "ac", "as", "a")
+# Per-sample base columns X (products of cos, sin, 1 and a), each summed as sum u^j X:
+# "aa" gives the residual, "bad" counts the flagged samples.
+_BASE = ("cc", "cs", "ss", "c", "s", "1", "ac", "as", "a", "aa", "bad")
+_N_HH, _N_HA = 6, 3  # the first 6 base columns enter H^T H (powers up to top), the next 3 H^T a
 
 
 def _product(g1: str, g2: str) -> str:
     key = "".join(sorted((g1 + g2).replace("1", ""), key="acs".index)) or "1"
     return key
+
+
+@dataclass(frozen=True)
+class _Layout:
+    """For one model: which sums sum u^j X are needed, and where each entry of H^T H
+    and H^T a sits among the tau-shifted sums T[:, X, q] (q: the power of tau)."""
+
+    top: int  # highest power of tau in H^T H
+    pos: np.ndarray  # flat index X * (top + 1) + j of each needed sum, in the order they are built
+    m_x: np.ndarray  # (p, p) base column of H^T H [i, j] ...
+    m_q: np.ndarray  # ... and its power of tau
+    r_x: np.ndarray  # (p,) the same for H^T a
+    r_q: np.ndarray
+    binom: np.ndarray  # (top+1, top+1): C(q, j) for j <= q, else 0
+    lag: np.ndarray  # (top+1, top+1): max(q - j, 0)
+
+
+@functools.cache
+def _layout(model: str) -> _Layout:
+    spec = MODELS[model]
+    top = 2 * max(m for _, m in spec)
+    npow = [top + 1] * _N_HH + [top // 2 + 1] * _N_HA + [1] * (len(_BASE) - _N_HH - _N_HA)
+    pos = np.array([x * (top + 1) + j for x, n in enumerate(npow) for j in range(n)])
+    m_x = np.array([[_BASE.index(_product(gi, gj)) for gj, _ in spec] for gi, _ in spec])
+    m_q = np.array([[mi + mj for _, mj in spec] for _, mi in spec])
+    r_x = np.array([_BASE.index(_product("a", g)) for g, _ in spec])
+    r_q = np.array([m for _, m in spec])
+    q, j = np.indices((top + 1, top + 1))
+    binom = np.array([[math.comb(a, b) if b <= a else 0 for b in range(top + 1)] for a in range(top + 1)], float)
+    return _Layout(top, pos, m_x, m_q, r_x, r_q, binom, np.maximum(q - j, 0))
+
+
+def _power_sums(base: np.ndarray, u: np.ndarray, i0: np.ndarray, i1: np.ndarray, top: int) -> np.ndarray:
+    """sum over each window [i0, i1) of u^j X for the base columns X (rows of `base`,
+    shape (X, n + 1), the last column zero): (windows, needed sums) in _Layout.pos order."""
+    n = len(u)
+    upow = np.ones((top + 1, n + 1))
+    for j in range(1, top + 1):
+        upow[j, :n] = upow[j - 1, :n] * u
+    h = top // 2 + 1
+    nh, na, nr = _N_HH * (top + 1), _N_HA * h, len(_BASE) - _N_HH - _N_HA
+    cols = np.empty((nh + na + nr, n + 1))
+    np.multiply(base[:_N_HH, None, :], upow[None, :, :], out=cols[:nh].reshape(_N_HH, top + 1, n + 1))
+    np.multiply(base[_N_HH:_N_HH + _N_HA, None, :], upow[None, :h, :], out=cols[nh:nh + na].reshape(_N_HA, h, n + 1))
+    cols[nh + na:] = base[_N_HH + _N_HA:]
+    cols[:, n] = 0.0
+    return _window_sums(cols, i0, i1, axis=1, padded=True)
+
+
+def _dot_last(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """sum_j x[..., j] y[..., j] (broadcast), summed in order j = 0, 1, ... for every element."""
+    out = x[..., 0] * y[..., 0]
+    for j in range(1, x.shape[-1]):
+        out += x[..., j] * y[..., j]
+    return out
 
 
 @dataclass
@@ -105,13 +170,19 @@ def _window_bounds(t, phi, t_c, turns):
     return i0, i1, inside
 
 
-def _window_sums(cols: np.ndarray, i0: np.ndarray, i1: np.ndarray) -> np.ndarray:
-    """Sum of cols[i0:i1] per window, each summed on its own (np.add.reduceat, in order):
-    a window's sums depend only on its samples, never on where the arrays begin."""
-    padded = np.vstack((cols, np.zeros((1, cols.shape[1]))))
+def _window_sums(cols: np.ndarray, i0: np.ndarray, i1: np.ndarray, axis: int = 0,
+                 padded: bool = False) -> np.ndarray:
+    """Sum of cols[i0:i1] (samples along `axis`, 0 or 1) per window, each summed on its
+    own (np.add.reduceat): a window's sums depend only on its samples, never on where
+    the arrays begin. Returns (windows, columns). `padded`: the last sample of cols is
+    already a spare zero (windows may end there)."""
+    if not padded:
+        pad = np.zeros((1, cols.shape[1]) if axis == 0 else (cols.shape[0], 1))
+        cols = np.concatenate((cols, pad), axis=axis)
     idx = np.empty(2 * len(i0), dtype=np.intp)
     idx[0::2], idx[1::2] = i0, i1
-    out = np.add.reduceat(padded, idx, axis=0)[0::2]
+    out = np.add.reduceat(cols, idx, axis=axis)
+    out = out[0::2] if axis == 0 else out[:, 0::2].T
     out[i1 <= i0] = 0.0
     return out
 
@@ -151,63 +222,58 @@ def least_squares(t: np.ndarray, phi: np.ndarray, a: np.ndarray, bad: np.ndarray
         max_gap_s = 3.0 * float(np.median(np.diff(t)))
     i0, i1, inside = _window_bounds(t, phi, t_c, turns)
     i1 = np.maximum(i1, i0)
-    top = 2 * max(m for _, m in spec)  # highest power of tau in H^T H
-    m = np.zeros((k, p, p))
-    r = np.zeros((k, p))
-    saa = np.zeros(k)
-    nbad = np.zeros(k)
-    steps = np.concatenate(([0.0], (np.diff(t) > max_gap_s).astype(np.float64), [0.0]))
-    csteps = np.concatenate(([0.0], np.cumsum(steps)))  # integer counts: exact
-    # Steps inside the window and the two across its edges: a window whose
-    # edge falls in a gap is missing part of its turn.
-    ngap = csteps[np.minimum(i1 + 1, len(steps))] - csteps[i0]
-    binom = [[math.comb(q, j) for j in range(q + 1)] for q in range(top + 1)]
-    # Rows are grouped by a local time origin on a fixed grid: per group, one pass of
-    # per-sample columns over the samples its windows touch.
+    lay = _layout(model)
+    top = lay.top
+    # Steps longer than max_gap_s inside the window and the two across its edges (the
+    # steps into samples i0 .. i1): a window whose edge falls in a gap is missing part
+    # of its turn. Counted over the samples the windows touch: csteps[j - e0] is the
+    # number of long steps into samples e0 + 1 .. j (integer counts: exact).
+    lo, hi = int(i0.min()), int(i1.max())
+    e0, e1 = max(lo - 1, 0), min(hi + 1, len(t))
+    csteps = np.zeros(e1 - e0, dtype=np.int64)
+    np.cumsum(t[e0 + 1:e1] - t[e0:e1 - 1] > max_gap_s, out=csteps[1:])
+    ngap = csteps[np.minimum(i1, len(t) - 1) - e0] - csteps[np.maximum(i0, 1) - 1 - e0]
+    # Per-sample products of the signals over every sample a window touches (one spare
+    # zero sample at the end, so that a window may end there).
+    base = np.zeros((len(_BASE), hi - lo + 1))  # (X, n + 1) in the order of _BASE
+    row = {name: base[i, :-1] for i, name in enumerate(_BASE)}
+    c, sn, av = row["c"], row["s"], row["a"]
+    np.cos(phi[lo:hi], out=c)
+    np.sin(phi[lo:hi], out=sn)
+    av[:], row["1"][:], row["bad"][:] = a[lo:hi], 1.0, bad[lo:hi]
+    for name, f, g in (("cc", c, c), ("cs", c, sn), ("ss", sn, sn), ("ac", av, c), ("as", av, sn), ("aa", av, av)):
+        np.multiply(f, g, out=row[name])
+    # Rows are grouped by a local time origin u = 0 on a fixed grid: per group, one pass
+    # of the per-sample columns u^j X over the samples its windows touch.
     anchor = np.floor(t_c / ANCHOR_S) * ANCHOR_S
     starts = np.flatnonzero(np.concatenate(([True], anchor[1:] != anchor[:-1])))
     ends = np.concatenate((starts[1:], [k]))
+    w = np.zeros((k, len(_BASE) * (top + 1)))  # sum of u^j X per window, at X * (top + 1) + j
     for g0, g1 in zip(starts, ends, strict=True):
-        rows = slice(g0, g1)
-        s0, s1 = int(i0[rows].min()), int(i1[rows].max())
-        u = t[s0:s1] - anchor[g0]
-        c, s = np.cos(phi[s0:s1]), np.sin(phi[s0:s1])
-        aa = a[s0:s1]
-        base = {"cc": c * c, "cs": c * s, "ss": s * s, "c": c, "s": s, "1": np.ones(len(u)),
-                "ac": aa * c, "as": aa * s, "a": aa}  # fmt: skip
-        cols, where = [], {}
-        upow = [np.ones(len(u))]
-        for _ in range(top):
-            upow.append(upow[-1] * u)
-        for name in _PRODUCTS:
-            for q in range(top + 1 if not name.startswith("a") else top // 2 + 1):
-                where[(name, q)] = len(cols)
-                cols.append(base[name] * upow[q])
-        cols += [aa * aa, bad[s0:s1].astype(np.float64)]
-        w = _window_sums(np.stack(cols, axis=1), i0[rows] - s0, i1[rows] - s0)
-        D = t_c[rows] - anchor[g0]  # window centre in the group's local time: tau = u - D
-        negd = [(-D) ** j for j in range(top + 1)]
-
-        def tau_sum(name: str, q: int, w=w, negd=negd, where=where) -> np.ndarray:
-            # sum of tau^q X = sum_j C(q, j) (-D)^(q-j) sum u^j X
-            return sum(binom[q][j] * negd[q - j] * w[:, where[(name, j)]] for j in range(q + 1))
-
-        for i, (gi, mi) in enumerate(spec):
-            for j in range(i, p):
-                gj, mj = spec[j]
-                m[rows, i, j] = tau_sum(_product(gi, gj), mi + mj)
-            r[rows, i] = tau_sum(_product("a", gi), mi)
-        saa[rows], nbad[rows] = w[:, -2], w[:, -1]
-    m = m + np.triu(m, 1).transpose(0, 2, 1)  # symmetric
+        s0, s1 = int(i0[g0:g1].min()), int(i1[g0:g1].max())
+        gbase = base[:, s0 - lo:s1 - lo + 1]  # its spare last sample is zeroed in _power_sums
+        w[g0:g1, lay.pos] = _power_sums(gbase, t[s0:s1] - anchor[g0], i0[g0:g1] - s0, i1[g0:g1] - s0, top)
+    w = w.reshape(k, len(_BASE), top + 1)
+    # tau = u - D, D the window centre in its group's local time:
+    # sum tau^q X = sum_j C(q, j) (-D)^(q-j) sum u^j X, for every X and q at once.
+    # Contractions here and below are explicit sums in a fixed order (not matmul or
+    # einsum, whose summation order may depend on the number of rows or on memory
+    # alignment): a row's value must not depend on the rows computed with it.
+    negd = (anchor - t_c)[:, None] ** np.arange(top + 1)
+    shift = lay.binom * negd[:, lay.lag]  # (k, q, j)
+    tau = _dot_last(w[:, :, None, :], shift[:, None, :, :])  # (k, X, q)
+    m = tau[:, lay.m_x, lay.m_q]
+    r = tau[:, lay.r_x, lay.r_q]
+    saa, nbad = w[:, _BASE.index("aa"), 0], w[:, _BASE.index("bad"), 0]
     n = (i1 - i0).astype(np.float64)
     ok = inside & (n >= p + 1) & (nbad == 0) & (ngap == 0)
     m[~ok] = np.eye(p)
     inv = np.linalg.inv(m)
-    x = np.einsum("kij,kj->ki", inv, r)
-    rss = np.maximum(saa - np.einsum("ki,ki->k", x, r), 0.0)
+    x = _dot_last(inv, r[:, None, :])
+    rss = np.maximum(saa - _dot_last(x, r), 0.0)
     sigma2 = rss / np.maximum(n - p, 1)
-    i_last = np.clip(i1 - 1, 0, len(t) - 1)
-    i_first = np.clip(i0, 0, len(t) - 1)
+    i_last = np.minimum(np.maximum(i1 - 1, 0), len(t) - 1)
+    i_first = np.minimum(i0, len(t) - 1)
     rate = (phi[i_last] - phi[i_first]) / np.maximum(t[i_last] - t[i_first], 1e-12)
     res = LsResult(
         t=t_out, f1=x[:, 0], f2=x[:, 1], dc=x[:, 2],
@@ -234,15 +300,12 @@ class FourPointResult:
 
 
 def _lagrange4(x: np.ndarray, y: np.ndarray, xq: np.ndarray) -> np.ndarray:
-    """Cubic Lagrange interpolation through 4 nodes per row (x, y of shape (k, 4))."""
-    out = np.zeros(len(xq))
-    for j in range(4):
-        lj = np.ones(len(xq))
-        for m in range(4):
-            if m != j:
-                lj *= (xq - x[:, m]) / (x[:, j] - x[:, m])
-        out += lj * y[:, j]
-    return out
+    """Cubic Lagrange interpolation through 4 nodes per row (x, y of shape (k, 4)):
+    sum_j y_j prod_{m != j} (xq - x_m) / (x_j - x_m)."""
+    own = np.eye(4, dtype=bool)  # the factor m == j: 1
+    num = np.where(own, 1.0, (xq[:, None] - x)[:, None, :])
+    den = np.where(own, 1.0, x[:, :, None] - x[:, None, :])
+    return np.sum(np.prod(num / den, axis=2) * y, axis=1)
 
 
 def four_point(t: np.ndarray, phi: np.ndarray, a: np.ndarray, bad: np.ndarray,
@@ -259,13 +322,12 @@ def four_point(t: np.ndarray, phi: np.ndarray, a: np.ndarray, bad: np.ndarray,
     ks = np.arange(k_lo, k_hi + 1)
     target = ks * HALF_PI
     j = np.searchsorted(phi, target, side="left")  # phi[j-1] < target <= phi[j]
-    j = np.clip(j, 2, len(t) - 2)
+    j = np.minimum(np.maximum(j, 2), len(t) - 2)
     idx = j[:, None] + np.arange(-2, 2)[None, :]
     a_k = _lagrange4(phi[idx], a[idx], target)
     t_k = np.interp(target, phi, t)
-    dt = np.diff(t)
     if max_gap_s <= 0:
-        max_gap_s = 3.0 * float(np.median(dt))
+        max_gap_s = 3.0 * float(np.median(np.diff(t)))
     ok_k = ~bad[idx].any(axis=1) & (t[idx[:, -1]] - t[idx[:, 0]] <= 3 * max_gap_s)
     # Pair crossing k with k-2 (half a turn earlier).
     ak, ak2 = a_k[2:], a_k[:-2]

@@ -78,7 +78,8 @@ class Estimates:
     @staticmethod
     def empty() -> Estimates:
         z3 = np.zeros((0, 3))
-        return Estimates(np.zeros(0), z3, z3, z3, z3, np.zeros(0, bool), z3, z3)
+        return Estimates(np.zeros(0), z3, z3, z3, z3, np.zeros(0, bool), z3, z3, z3, np.zeros((0, 4)), z3, z3, z3,
+                         np.zeros((0, 3, 2)), z3)  # fmt: skip
 
     @staticmethod
     def concat(parts: list[Estimates]) -> Estimates:
@@ -136,8 +137,9 @@ class _DiscBuffer:
     bad: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))
     rate: float = float("nan")
     a_ref: float | None = None  # fixed offset for the sums: same result however chunked
-    last_angle: float | None = None  # the newest raw encoder angle and its whole turns
+    last_angle: float | None = None  # the newest raw encoder angle, its whole turns and time
     last_turns: int = 0
+    last_t: float | None = None  # kept when a trim empties the buffer (a disc that lagged)
     cal: _Cal = field(default_factory=_Cal)
     fp_t: np.ndarray = field(default_factory=lambda: np.zeros(0))  # recent four-point sums (t, s, wd)
     fp_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
@@ -164,19 +166,22 @@ class _DiscBuffer:
         return 3.0 / self.info.odr_hz
 
 
-def _rotate(a: np.ndarray, b: np.ndarray, delta: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Coefficients fitted against the encoder angle -> against the sensitive axis angle."""
-    c, s = np.cos(delta), np.sin(delta)
+def _rotate(a: np.ndarray, b: np.ndarray, c: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Coefficients fitted against the encoder angle -> against the sensitive axis angle
+    (c, s: cos and sin of the angle between the two)."""
     return a * c - b * s, a * s + b * c
 
 
 def qmul(p: np.ndarray, q: np.ndarray) -> np.ndarray:
     """Hamilton product of quaternions (..., 4), w x y z."""
-    pw, px, py, pz = np.moveaxis(p, -1, 0)
-    qw, qx, qy, qz = np.moveaxis(q, -1, 0)
-    return np.stack([pw * qw - px * qx - py * qy - pz * qz, pw * qx + px * qw + py * qz - pz * qy,
-                     pw * qy - px * qz + py * qw + pz * qx, pw * qz + px * qy - py * qx + pz * qw],
-                    axis=-1)  # fmt: skip
+    pw, px, py, pz = (p[..., i] for i in range(4))
+    qw, qx, qy, qz = (q[..., i] for i in range(4))
+    out = np.empty(np.broadcast_shapes(p.shape, q.shape))
+    out[..., 0] = pw * qw - px * qx - py * qy - pz * qz
+    out[..., 1] = pw * qx + px * qw + py * qz - pz * qy
+    out[..., 2] = pw * qy - px * qz + py * qw + pz * qx
+    out[..., 3] = pw * qz + px * qy - py * qx + pz * qw
+    return out
 
 
 def rotvec_quat(v: np.ndarray) -> np.ndarray:
@@ -301,10 +306,10 @@ class OnlineEstimator:
             return
         if buf.a_ref is None:
             buf.a_ref = float(ns.accel[0])
-        prev_t = float(buf.t[-1]) if len(buf.t) else None
+        prev_t = buf.last_t
         hint = buf.rate if math.isfinite(buf.rate) else None
         turns = unwrap_turns(ns.angle, ns.t, buf.last_angle, buf.last_turns, prev_t, hint)
-        buf.last_angle, buf.last_turns = float(ns.angle[-1]), int(turns[-1])
+        buf.last_angle, buf.last_turns, buf.last_t = float(ns.angle[-1]), int(turns[-1]), float(ns.t[-1])
         phase = ns.angle + TWO_PI * turns
         buf.phase = np.concatenate((buf.phase, phase))
         buf.t = np.concatenate((buf.t, ns.t))
@@ -371,11 +376,11 @@ class OnlineEstimator:
                            max_gap_s=buf.max_gap_s, t_shift=info.filter_delay_s)  # fmt: skip
         ok = ls.valid & (ls.rate >= self.stall_rate)
         delta = buf.angle_offset(ls.rate)
+        cd, sd = np.cos(delta), np.sin(delta)
         ct = math.cos(info.tilt_rad)
-        f1, f2 = _rotate(ls.f1, ls.f2, delta)
+        f1, f2 = _rotate(ls.f1, ls.f2, cd, sd)
         f1, f2 = f1 / ct, f2 / ct
         # Covariance of the rotated pair: R C R^T with C = [[v1, c12], [c12, v2]].
-        cd, sd = np.cos(delta), np.sin(delta)
         v1, v2, c12 = ls.var_f1, ls.var_f2, ls.cov_f12
         r11 = (cd * cd * v1 - 2 * cd * sd * c12 + sd * sd * v2) / ct**2
         r22 = (sd * sd * v1 + 2 * cd * sd * c12 + cd * cd * v2) / ct**2
@@ -388,8 +393,8 @@ class OnlineEstimator:
                 sel = (fp.component == c) & fp.valid
                 p4[c] = _interp(t_out, fp.t[sel] - info.filter_delay_s, fp.value[sel], self.fp_interp)
                 p4n[c] = _interp(t_out, fp.t[sel] - info.filter_delay_s, fp.value[sel], "nearest")
-        q1, q2 = _rotate(p4[0], p4[1], delta)
-        n1, n2 = _rotate(p4n[0], p4n[1], delta)
+        q1, q2 = _rotate(p4[0], p4[1], cd, sd)
+        n1, n2 = _rotate(p4n[0], p4n[1], cd, sd)
         nan_bad = np.where(ok, 1.0, np.nan)
         return {
             "f": (f1 * nan_bad, f2 * nan_bad), "var": (r11, r22), "cov": r12,
