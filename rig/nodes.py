@@ -29,6 +29,7 @@ from .protocol.messages import (
 from .timesync import ClockMap
 
 TWO_PI = 2.0 * math.pi
+FAST_MIN_BATCHES = 4  # unwrap this many batches and more at once, with numpy
 MAX_PENDING_BATCHES = 4096  # batches held while a node's DEVICE_INFO is still missing
 MAX_SLEW = 1e-4  # s/s: how fast a change of the clock map enters the sample times (100 ppm)
 MAX_SLEW_ERROR = 0.005  # s: a larger change is stepped (a false gap once) rather than slewed for minutes
@@ -187,8 +188,8 @@ class NodeTracker:
     def _unwrap_fast(st: NodeState, batches: list[SampleBatch], hz: float):
         """Unwrap times and indices of many batches at once; None if a restart is among
         them (then `_unwrap_each` takes them one by one)."""
-        if st.last_t0 is None:
-            return None
+        if st.last_t0 is None or len(batches) < FAST_MIN_BATCHES:
+            return None  # (for a batch or two, the plain loop is quicker than numpy's set-up)
         n = len(batches)
         raw = np.array([(b.t0, b.first_index, b.span, b.n) for b in batches], dtype=np.int64).reshape(n, 4)
         t_host = np.fromiter((b.t_host for b in batches), dtype=np.float64, count=n)
