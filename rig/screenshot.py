@@ -27,7 +27,7 @@ def viewer_binary() -> str:
     return str(exe)
 
 
-def _free_port() -> int:
+def free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return s.getsockname()[1]
@@ -39,7 +39,7 @@ def screenshot(rrd: str | Path, png: str | Path, size: str = "1600x1000", timeou
     rrd, png = Path(rrd).resolve(), Path(png).resolve()
     if not rrd.is_file():
         raise FileNotFoundError(f"{rrd}: no such file")
-    port = _free_port()
+    port = free_port()
     env = dict(os.environ, XDG_RUNTIME_DIR=os.environ.get("XDG_RUNTIME_DIR", "/tmp"))
     proc = subprocess.Popen(
         [viewer_binary(), "--headless", "--bind", "127.0.0.1", "--port", str(port), "--window-size", size,

@@ -8,6 +8,10 @@ seconds, onto which every node's clock is mapped.
 from __future__ import annotations
 
 import os
+import socket
+import subprocess
+import time
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -67,12 +71,44 @@ def _euler_deg(q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return np.degrees(roll), np.degrees(pitch), np.degrees(yaw)
 
 
+@dataclass
+class Viewer:
+    process: subprocess.Popen
+    port: int
+
+    @property
+    def url(self) -> str:
+        return f"rerun+http://127.0.0.1:{self.port}/proxy"
+
+
+def spawn_viewer(memory_limit: str = DEFAULT_MEMORY_LIMIT, headless: bool = False, timeout: float = 15.0) -> Viewer:
+    """Start the rerun viewer listening on 127.0.0.1 only, with a memory limit; it lives on
+    after the rig exits (the user closes it)."""
+    from .screenshot import free_port, viewer_binary
+
+    port = free_port()
+    cmd = [viewer_binary(), "--bind", "127.0.0.1", "--port", str(port), "--memory-limit", memory_limit]
+    if headless:
+        cmd.append("--headless")
+    proc = subprocess.Popen(cmd, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        with socket.socket() as sk:
+            if sk.connect_ex(("127.0.0.1", port)) == 0:
+                return Viewer(proc, port)
+        if proc.poll() is not None:
+            raise RuntimeError(f"the rerun viewer exited at once (code {proc.returncode})")
+        time.sleep(0.1)
+    proc.terminate()
+    raise RuntimeError(f"the rerun viewer did not listen on 127.0.0.1:{port} within {timeout:.0f} s")
+
+
 class RerunSink:
     """One rerun recording: saved to .rrd, a spawned viewer, or a viewer at a URL."""
 
     def __init__(self, *, save: str | Path | None = None, spawn: bool = False,
                  connect: str | None = None, memory_limit: str = DEFAULT_MEMORY_LIMIT,
-                 recording_id: str | None = None):
+                 recording_id: str | None = None, headless: bool = False):
         self.rec = rr.RecordingStream("rig", recording_id=recording_id)
         # One timeline, device time mapped to host time; no log_time/log_tick beside it.
         self.rec.set_log_time_enabled(False)
@@ -81,7 +117,9 @@ class RerunSink:
         if save is not None:
             self.rec.save(str(save), default_blueprint=bp)
         elif spawn:
-            self.rec.spawn(memory_limit=memory_limit, default_blueprint=bp)
+            # Not rr.spawn: the viewer's own default is to listen on every interface.
+            self.viewer = spawn_viewer(memory_limit, headless=headless)
+            self.rec.connect_grpc(self.viewer.url, default_blueprint=bp)
         elif connect is not None:
             self.rec.connect_grpc(connect, default_blueprint=bp)
         else:

@@ -61,3 +61,22 @@ def test_headless_screenshot_shows_every_view_plotted(tmp_path):
     screenshot(rrd, png, "1600x1000")
     counts = _colourful_pixels_per_view(png)
     assert len(counts) == 9 and min(counts) > 500, counts
+
+
+def test_spawned_viewer_listens_on_loopback_only():
+    """`--viewer`: the viewer the rig starts takes data on 127.0.0.1, nowhere else."""
+    import numpy as np
+    import psutil
+
+    from rig.viz import RerunSink
+
+    sink = RerunSink(spawn=True, headless=True)
+    try:
+        sink._cols("fused/fx", np.arange(10) * 0.01, np.ones(10))
+        sink.close()
+        conns = [c for c in psutil.Process(sink.viewer.process.pid).net_connections(kind="inet")
+                 if c.status == psutil.CONN_LISTEN]  # fmt: skip
+        assert conns and all(c.laddr.ip == "127.0.0.1" for c in conns), conns
+    finally:
+        sink.viewer.process.terminate()
+        sink.viewer.process.wait(timeout=10)
