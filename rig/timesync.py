@@ -26,6 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 OUTLIER_S = 0.002  # a bin this far above the line was delayed throughout: left out of the fit
+MIN_DRIFT_SPAN_S = 8.0  # bins spanning less than this give an offset only, no drift
 
 
 @dataclass
@@ -124,15 +125,21 @@ class ClockMap:
                 self._pending_lower = (key, max(off, self._pending_lower[1]))
 
     def _fit(self) -> None:
-        t = np.array([b.t_dev for b in self.bins])
-        v = np.array([b.value for b in self.bins])
-        gaps = [0.5 * (b.upper - b.lower) for b in self.bins if b.lower > -math.inf and b.lower <= b.upper]
+        two_way = [b for b in self.bins if b.lower > -math.inf and b.lower <= b.upper]
+        gaps = [0.5 * (b.upper - b.lower) for b in two_way]
         self.uncertainty = float(np.mean(gaps)) if gaps else float("nan")
-        if len(self.bins) < 4:
-            i = int(np.argmin(v))
-            self.t_ref, self.offset, self.drift = float(t[i]), float(v[i]), 0.0
-            return
+        # One kind of bin per fit: two-way midpoints once there are enough of them, else
+        # the upper bounds. Mixing them would move the line whenever the mix changes.
+        use = two_way if len(two_way) >= 4 else list(self.bins)
+        t = np.array([b.t_dev for b in use])
+        v = np.array([b.value if len(two_way) >= 4 else b.upper for b in use])
         self.t_ref = float(t[-1])
+        if len(use) < 4 or t[-1] - t[0] < MIN_DRIFT_SPAN_S:
+            # Too short a span to tell drift from delay noise: the offset alone.
+            self.drift = 0.0
+            self.offset = float(np.median(v) if len(two_way) >= 4 else np.min(v))
+            self.residual = float(np.sqrt(np.mean((v - self.offset) ** 2)))
+            return
         drift, off = np.polyfit(t - self.t_ref, v, 1)
         resid = v - (off + drift * (t - self.t_ref))
         late = resid > OUTLIER_S  # bins whose every message was delayed (a backlog, a stall)
@@ -141,7 +148,7 @@ class ClockMap:
             drift, off = np.polyfit(t - self.t_ref, v, 1)
             resid = v - (off + drift * (t - self.t_ref))
         self.residual = float(np.sqrt(np.mean(resid**2)))
-        if not gaps:
+        if len(two_way) < 4:
             # One-way only: every bin is an upper bound, so the line goes under all of them.
             off += float(np.min(resid))
         self.drift, self.offset = float(drift), float(off)

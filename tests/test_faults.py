@@ -199,7 +199,9 @@ def test_can_bus_errors_are_counted_and_survived(fault_table):
     from rig.emulator import links
     from rig.host import Session
 
-    rig = EmulatedRig(default_rig(), Static(), seed=2)
+    # CAN 2.0 through python-can's socketcand client is CPU-heavy at 4 kHz (26 frames a
+    # batch); at 1 kHz a loaded CI machine keeps up.
+    rig = EmulatedRig(default_rig(odr_hz=1000.0), Static(), seed=2)
     el = links.start("socketcand", rig)
     link = el.open_host_link()
     p = Pipeline()
@@ -214,7 +216,8 @@ def test_can_bus_errors_are_counted_and_survived(fault_table):
     s = p.summary()
     assert s["rejected_by_verdict"].get("bus_error") == 25
     e = p.estimates()
-    assert e.valid[e.t > e.t[-1] - 1.0].mean() > 0.95  # streaming carried on
+    late = (e.t > e.t[-1] - 1.5) & (e.t < e.t[-1] - 0.2)
+    assert late.sum() > 100 and e.valid[late].mean() > 0.95  # streaming carried on
     fault_table.append(("CAN bus errors (socketcand)", "25 error frames", "bus_error 25", "none needed"))
 
 
