@@ -113,6 +113,15 @@ def _disc(where: str, table: dict, defaults: dict, index: int) -> DiscConfig:
         raise ConfigError(f"{where}: {e}") from e
 
 
+def _read_toml(path: Path) -> dict:
+    try:
+        return tomllib.loads(path.read_text())
+    except FileNotFoundError as e:
+        raise ConfigError(f"{path}: no such file") from e
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(f"{path}: not valid TOML: {e}") from e
+
+
 LINK_KEYS = {"kind", "port", "baud", "interface", "channel", "bitrate", "fd", "data_bitrate", "can_args"}
 
 
@@ -131,12 +140,7 @@ def load_link(path: str | Path) -> dict:
         can_args = { receive_own_messages = false }   # any other can.Bus keyword
     """
     path = Path(path)
-    try:
-        doc = tomllib.loads(path.read_text())
-    except FileNotFoundError as e:
-        raise ConfigError(f"{path}: no such file") from e
-    except tomllib.TOMLDecodeError as e:
-        raise ConfigError(f"{path}: not valid TOML: {e}") from e
+    doc = _read_toml(path)
     link = doc.get("link", {})
     if not isinstance(link, dict):
         raise ConfigError(f"{path}: [link] must be a table")
@@ -156,12 +160,7 @@ def load_link(path: str | Path) -> dict:
 def load_rig(path: str | Path) -> RigConfig:
     """Read a rig configuration file; ConfigError names the key and file on any mistake."""
     path = Path(path)
-    try:
-        doc = tomllib.loads(path.read_text())
-    except FileNotFoundError as e:
-        raise ConfigError(f"{path}: no such file") from e
-    except tomllib.TOMLDecodeError as e:
-        raise ConfigError(f"{path}: not valid TOML: {e}") from e
+    doc = _read_toml(path)
     _check_keys(str(path), doc, {"rig", "defaults", "disc", "link"})
     rig_table = doc.get("rig", {})
     _check_keys(f"{path}: [rig]", rig_table, RIG_KEYS)
