@@ -299,7 +299,8 @@ def cmd_run(args) -> int:
             emulated = links.start(args.link, rig, fd=args.fd or None, t0=clock_t0)
         except ValueError as e:
             raise UsageError(str(e)) from e
-        print(f"emulated rig ({args.emulate}) on {args.link}: {emulated.where}", file=sys.stderr)
+        how_long = f" for {args.duration:g} s" if args.duration else " until Ctrl-C"
+        print(f"emulated rig ({args.emulate}) on {args.link}: {emulated.where}; running{how_long}", file=sys.stderr)
         link, where = emulated.open_host_link(), f"emulated {args.link}"
     elif args.serial or args.can or args.interface or args.channel or args.config:
         if args.config:
