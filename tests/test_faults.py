@@ -60,6 +60,15 @@ def _recovery(p, t_fault):
     return float(e.t[bad[-1]] - t_fault) if len(bad) else 0.0
 
 
+def _recovers(rig, p, within: float) -> float:
+    """Valid again within `within` s of the fault, and accurate (fused mean error < 2e-3)
+    from then on; returns the recovery time."""
+    rec = _recovery(p, FAULT_AT)
+    assert rec < within
+    assert _accuracy_after(rig, p, FAULT_AT + rec + 0.2) < 2e-3
+    return rec
+
+
 def _accuracy_after(rig, p, t_from):
     """The worst per-axis mean error of the fused estimate after t_from."""
     e = p.estimates()
@@ -124,10 +133,7 @@ def test_byte_stream_fault(name, fault_table):
                  if first is not None and (node, first) not in arrived and first != last[node])  # fmt: skip
     assert s["samples_lost"] == expect, (s["samples_lost"], expect)
     assert s["frames_rejected"] >= 1
-    rec = _recovery(p, FAULT_AT)
-    assert rec < 2.0  # valid again within the fault's length plus a window
-    worst = _accuracy_after(rig, p, FAULT_AT + rec + 0.2)
-    assert worst < 2e-3
+    rec = _recovers(rig, p, 2.0)  # the fault's length plus a window
     fault_table.append((name, f"{len(damaged)} messages hit", f"{s['frames_rejected']} rejected, "
                        f"{s['samples_lost']} samples lost, {s['bytes_skipped']} bytes skipped", f"{rec:.2f} s"))
 
@@ -137,8 +143,7 @@ def test_mcu_reset_mid_stream(fault_table):
     s = p.summary()
     node2 = s["nodes"]["2"]
     assert node2["restarts"] == 1 and node2["messages_lost"] == 0
-    rec = _recovery(p, FAULT_AT)
-    assert rec < 3.0 and _accuracy_after(rig, p, FAULT_AT + rec + 0.2) < 2e-3
+    rec = _recovers(rig, p, 3.0)
     fault_table.append(("MCU reset (node 2)", "sample index, seq and timer restart", f"restarts {node2['restarts']}",
                        f"{rec:.2f} s"))  # fmt: skip
 
@@ -148,8 +153,7 @@ def test_clock_step(fault_table):
     s = p.summary()
     n1 = s["nodes"]["1"]
     assert n1["clock_steps"] == 1 and n1["samples_lost"] == 0
-    rec = _recovery(p, FAULT_AT)
-    assert rec < 3.0 and _accuracy_after(rig, p, FAULT_AT + rec + 0.2) < 2e-3
+    rec = _recovers(rig, p, 3.0)
     fault_table.append(("clock step +50 ms (node 1)", "device time jumps", f"clock steps {n1['clock_steps']}",
                        f"{rec:.2f} s"))  # fmt: skip
 
@@ -165,8 +169,7 @@ def test_encoder_dropout(fault_table):
     e = p.estimates()
     during = (e.t > FAULT_AT + 0.05) & (e.t < FAULT_AT + 0.25)
     assert during.any() and not e.valid[during].any()
-    rec = _recovery(p, FAULT_AT)
-    assert rec < 1.5 and _accuracy_after(rig, p, FAULT_AT + rec + 0.2) < 2e-3
+    rec = _recovers(rig, p, 1.5)
     fault_table.append(("encoder dropout 0.3 s (node 3)", "error flag, garbage angles",
                        f"{n3['samples_flagged']} samples flagged", f"{rec:.2f} s"))  # fmt: skip
 
@@ -189,8 +192,7 @@ def test_disc_stall_and_restart(fault_table):
     e = p.estimates()
     stalled = (e.t > FAULT_AT + 1.0) & (e.t < FAULT_AT + 1.5)
     assert stalled.any() and not e.valid[stalled].any()
-    rec = _recovery(p, FAULT_AT)
-    assert rec < 4.0 and _accuracy_after(rig, p, FAULT_AT + rec + 0.2) < 2e-3
+    rec = _recovers(rig, p, 4.0)
     fault_table.append(("disc 1 stalls 1.5 s, restarts", "speed 0 then 100 rad/s", "rows invalid while stalled",
                        f"{rec:.2f} s"))  # fmt: skip
 
