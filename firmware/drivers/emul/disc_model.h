@@ -12,10 +12,12 @@
 #ifndef RIG_DISC_MODEL_H
 #define RIG_DISC_MODEL_H
 
+#include <stdbool.h>
 #include <stdint.h>
 
 #include "adxl355_emul.h"
 #include "as5047p_emul.h"
+#include "rig_sensors.h"
 
 #ifdef __cplusplus
 extern "C" {
@@ -47,6 +49,13 @@ void rig_disc_set(rig_disc_t *d, float rate_rad_s, float odr_hz);
 /* The value the accelerometer sees at the current phase, micro-g. */
 int32_t rig_disc_accel_ug(const rig_disc_t *d);
 void rig_disc_step(rig_disc_t *d, adxl355_emul_t *acc, as5047p_emul_t *enc);
+
+/* The synthetic bench the emulated ports (host SIL, QEMU) run: 10 rev/s, r = 1 cm
+ * (4.03 g centripetal), a 1 g in-plane field, 20 mg bias, the ADXL355 model at +-8 g
+ * and 4 kHz behind its SPI, the AS5047P model behind its own. False if the
+ * sensors do not come up. */
+bool rig_disc_bench_init(rig_disc_t *d, adxl355_emul_t *acc, as5047p_emul_t *enc, rig_sensors_t *sensors,
+                         rig_sensors_hooks_t hooks);
 
 #ifdef __cplusplus
 }

@@ -103,13 +103,8 @@ int main(int argc, char **argv)
     printf("pty %s\n", ptsname(fd));
     fflush(stdout);
 
-    adxl355_emul_init(&acc_model, ADXL_PART_355);
-    as5047p_emul_init(&enc_model);
-    rig_disc_init(&disc, 62.831853f, 4000.0f, 0.01f, 1000000, 20000, 0);
-    adxl355_config_t acfg = {3, 0, 0, ADXL355_SYNC_INTERNAL};
     rig_sensors_hooks_t hooks = {NULL, odr_changed, set_speed, NULL};
-    rig_spi_t acc_spi = {adxl355_emul_xfer, &acc_model}, enc_spi = {as5047p_emul_xfer, &enc_model};
-    if (!rig_sensors_init(&sensors, acc_spi, enc_spi, ADXL_PART_355, &acfg, hooks)) {
+    if (!rig_disc_bench_init(&disc, &acc_model, &enc_model, &sensors, hooks)) {
         fprintf(stderr, "sensors did not come up\n");
         return 2;
     }

@@ -288,14 +288,8 @@ int main(void)
     TIMER_VALUE(TIMER1) = 0xFFFFFFFFu;
     TIMER_CTRL(TIMER1) = 1u;
 
-    adxl355_emul_init(&acc_model, ADXL_PART_355);
-    as5047p_emul_init(&enc_model);
-    /* 10 rev/s, r = 1 cm: 4.03 g centripetal; 1 g in plane; +-8 g */
-    rig_disc_init(&disc, 62.831853f, 4000.0f, 0.01f, 1000000, 20000, 0);
-    adxl355_config_t acfg = {3, 0, 0, ADXL355_SYNC_INTERNAL};
     rig_sensors_hooks_t hooks = {irq_enable, odr_changed, set_speed, NULL};
-    rig_spi_t acc_spi = {adxl355_emul_xfer, &acc_model}, enc_spi = {as5047p_emul_xfer, &enc_model};
-    if (!rig_sensors_init(&sensors, acc_spi, enc_spi, ADXL_PART_355, &acfg, hooks)) {
+    if (!rig_disc_bench_init(&disc, &acc_model, &enc_model, &sensors, hooks)) {
         semihost_puts("rig qemu: sensors did not come up\n");
         return 2;
     }
