@@ -20,7 +20,6 @@ from __future__ import annotations
 import os
 import select
 import socket
-import threading
 import time
 import tty
 
@@ -28,49 +27,34 @@ import can
 
 from ..protocol.can import CanDecoder, segment
 from .rig import EmulatedRig
+from .runner import EmulatorThread
 
 MAX_WAIT_S = 0.001  # longest sleep: the clock may run faster than real time (tests)
 SLCAN_DLC = {n: i for i, n in enumerate((0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64))}
 SLCAN_LEN = {v: k for k, v in SLCAN_DLC.items()}
 
 
-class _CanEmulator:
+class _CanEmulator(EmulatorThread):
     """Runs the rig; subclasses move frames: `_send_frames` out, `_received_frames` in."""
 
     def __init__(self, rig: EmulatedRig, fd: bool, clock=time.monotonic, t0: float | None = None):
-        self.rig = rig
+        super().__init__(rig, clock, t0)
         self.fd = fd
-        self.clock = clock
-        self.t0 = clock() if t0 is None else t0
         self.rx = CanDecoder()
         self.tx_dropped_frames = 0
         self.frames_sent = 0
-        self.error: BaseException | None = None
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name=type(self).__name__, daemon=True)
 
-    def now(self) -> float:
-        return self.clock() - self.t0
-
-    def start(self):
-        self._thread.start()
-        return self
-
-    def _run(self) -> None:
-        try:
-            while not self._stop.is_set():
-                now = self.now()
-                # Everything up to now first, then the host's frames (see PtyEmulator).
-                out = [f for em in self.rig.advance(now) for f in segment(em.message, self.fd)]
-                if out:
-                    self._send_frames(out)
-                frames = self._received_frames()
-                if frames:
-                    for header, msg in self.rx.feed(frames, now):
-                        self.rig.receive(now, header, msg)
-                self._wait(min(max(self.rig.next_event_time() - self.now(), 0.0), MAX_WAIT_S))
-        except BaseException as e:  # surfaced to the owner through .error
-            self.error = e
+    def _step(self) -> None:
+        now = self.now()
+        # Everything up to now first, then the host's frames (see PtyEmulator).
+        out = [f for em in self.rig.advance(now) for f in segment(em.message, self.fd)]
+        if out:
+            self._send_frames(out)
+        frames = self._received_frames()
+        if frames:
+            for header, msg in self.rx.feed(frames, now):
+                self.rig.receive(now, header, msg)
+        self._wait(min(max(self.rig.next_event_time() - self.now(), 0.0), MAX_WAIT_S))
 
     def _wait(self, seconds: float) -> None:
         """Sleep until the next message is due or the host sends something."""
@@ -88,20 +72,6 @@ class _CanEmulator:
 
     def _send_frames(self, frames: list[tuple[int, bytes]]) -> None:
         raise NotImplementedError
-
-    def stop(self) -> None:
-        self._stop.set()
-        if self._thread.is_alive():
-            self._thread.join(timeout=5)
-
-    def close(self) -> None:
-        self.stop()
-
-    def __enter__(self):
-        return self.start()
-
-    def __exit__(self, *exc) -> None:
-        self.close()
 
 
 class VirtualCanEmulator(_CanEmulator):

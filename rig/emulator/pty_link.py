@@ -20,6 +20,7 @@ import tty
 
 from ..protocol.uart import UartDecoder, frame
 from .rig import EmulatedRig
+from .runner import EmulatorThread
 
 TICK_S = 0.0005  # while bytes wait for room in the pty
 MAX_WAIT_S = 0.001  # longest sleep: the clock may run faster than real time (tests)
@@ -27,14 +28,12 @@ TX_QUEUE_BYTES = 64 * 1024  # about 0.9 s of three discs at 4 kHz
 IDLE_DROP_S = 1.0  # s of real time without a byte taken: nobody is reading
 
 
-class PtyEmulator:
+class PtyEmulator(EmulatorThread):
     def __init__(self, rig: EmulatedRig, clock=time.monotonic, t0: float | None = None,
                  link: str | None = None):
         """`link`: also make this path a symlink to the pty, kept across unplug/replug,
         as a USB-serial adapter keeps its /dev/serial/by-id name."""
-        self.rig = rig
-        self.clock = clock
-        self.t0 = clock() if t0 is None else t0
+        super().__init__(rig, clock, t0)
         self.link = link
         self._lock = threading.Lock()
         self.plugged = False
@@ -44,12 +43,6 @@ class PtyEmulator:
         self.bytes_written = 0
         self._queue = bytearray()
         self._last_drain = time.monotonic()  # real time: a test's clock may run faster
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name="pty-emulator", daemon=True)
-        self.error: BaseException | None = None
-
-    def now(self) -> float:
-        return self.clock() - self.t0
 
     def _plug(self) -> None:
         self.master, self._slave = os.openpty()
@@ -81,8 +74,7 @@ class PtyEmulator:
 
     def start(self) -> PtyEmulator:
         os.write(self.master, b"\x00")  # flush whatever a receiver half-holds
-        self._thread.start()
-        return self
+        return super().start()
 
     def _write(self, data: bytes) -> None:
         # Nobody has read for a while: nobody is listening. A UART does not keep what
@@ -120,39 +112,30 @@ class PtyEmulator:
         for header, msg in self.rx.feed(data, now):
             self.rig.receive(now, header, msg)
 
-    def _run(self) -> None:
-        try:
-            while not self._stop.is_set():
-                with self._lock:
-                    if not self.plugged:
-                        self.rig.advance(self.now())  # what the nodes send now is lost
-                        fds, wait = [], TICK_S
-                    else:
-                        now = self.now()
-                        # Everything up to now first, then the commands that arrived: a
-                        # reply must not overtake (in seq order) what was already sent.
-                        self._write(b"".join(frame(em.message) for em in self.rig.advance(now)))
-                        self._read_commands(now)
-                        # Sleep until the next message is due or a command arrives, as an
-                        # interrupt-driven node would send and timestamp them.
-                        wait = min(max(self.rig.next_event_time() - self.now(), 0.0), MAX_WAIT_S)
-                        if self._queue:
-                            wait = min(wait, TICK_S)
-                        fds = [self.master]
-                if fds:
-                    try:
-                        select.select(fds, [], [], wait)
-                    except (OSError, ValueError):  # unplugged meanwhile
-                        pass
-                else:
-                    time.sleep(wait)
-        except BaseException as e:  # surfaced to the owner through .error
-            self.error = e
-
-    def stop(self) -> None:
-        self._stop.set()
-        if self._thread.is_alive():
-            self._thread.join(timeout=5)
+    def _step(self) -> None:
+        with self._lock:
+            if not self.plugged:
+                self.rig.advance(self.now())  # what the nodes send now is lost
+                fds, wait = [], TICK_S
+            else:
+                now = self.now()
+                # Everything up to now first, then the commands that arrived: a
+                # reply must not overtake (in seq order) what was already sent.
+                self._write(b"".join(frame(em.message) for em in self.rig.advance(now)))
+                self._read_commands(now)
+                # Sleep until the next message is due or a command arrives, as an
+                # interrupt-driven node would send and timestamp them.
+                wait = min(max(self.rig.next_event_time() - self.now(), 0.0), MAX_WAIT_S)
+                if self._queue:
+                    wait = min(wait, TICK_S)
+                fds = [self.master]
+        if fds:
+            try:
+                select.select(fds, [], [], wait)
+            except (OSError, ValueError):  # unplugged meanwhile
+                pass
+        else:
+            time.sleep(wait)
 
     def close(self) -> None:
         self.stop()
@@ -161,21 +144,13 @@ class PtyEmulator:
         if self.link is not None and os.path.islink(self.link):
             os.unlink(self.link)
 
-    def __enter__(self) -> PtyEmulator:
-        return self.start()
 
-    def __exit__(self, *exc) -> None:
-        self.close()
-
-
-class PtyPerDiscEmulator:
+class PtyPerDiscEmulator(EmulatorThread):
     """The rig with one UART per disc, each on its own pty (as three USB-serial
     adapters, one per disc MCU). `paths` lists them in node order."""
 
     def __init__(self, rig: EmulatedRig, clock=time.monotonic, t0: float | None = None):
-        self.rig = rig
-        self.clock = clock
-        self.t0 = clock() if t0 is None else t0
+        super().__init__(rig, clock, t0)
         self.ports = []
         for _ in rig.nodes:
             master, slave = os.openpty()
@@ -185,52 +160,39 @@ class PtyPerDiscEmulator:
         self.paths = [os.ttyname(slave) for _, slave, _, _ in self.ports]
         self.node_ids = [n.cfg.node for n in rig.nodes]
         self.tx_dropped_bytes = 0
-        self.error: BaseException | None = None
-        self._stop = threading.Event()
-        self._thread = threading.Thread(target=self._run, name="pty-per-disc-emulator", daemon=True)
-
-    def now(self) -> float:
-        return self.clock() - self.t0
+        self._index = {n: i for i, n in enumerate(self.node_ids)}
 
     def start(self) -> PtyPerDiscEmulator:
         for master, *_ in self.ports:
             os.write(master, b"\x00")
-        self._thread.start()
-        return self
+        return super().start()
 
-    def _run(self) -> None:
-        try:
-            index = {n: i for i, n in enumerate(self.node_ids)}
-            while not self._stop.is_set():
-                now = self.now()
-                for em in self.rig.advance(now):
-                    q = self.ports[index[em.node]][2]
-                    if len(q) + len(em.message) > TX_QUEUE_BYTES:
-                        self.tx_dropped_bytes += len(em.message)
-                    else:
-                        q += frame(em.message)
-                for i, (master, _, q, dec) in enumerate(self.ports):
-                    if q:
-                        try:
-                            n = os.write(master, q)
-                        except (BlockingIOError, OSError):
-                            n = 0
-                        del q[:n]
-                    try:
-                        data = os.read(master, 4096)
-                    except (BlockingIOError, OSError):
-                        data = b""
-                    for header, msg in dec.feed(data, now) if data else []:
-                        self.rig.receive(now, header, msg, only=self.node_ids[i])
-                wait = min(max(self.rig.next_event_time() - self.now(), 0.0), MAX_WAIT_S)
-                select.select([m for m, *_ in self.ports], [], [], wait)
-        except BaseException as e:  # surfaced to the owner through .error
-            self.error = e
+    def _step(self) -> None:
+        now = self.now()
+        for em in self.rig.advance(now):
+            q = self.ports[self._index[em.node]][2]
+            if len(q) + len(em.message) > TX_QUEUE_BYTES:
+                self.tx_dropped_bytes += len(em.message)
+            else:
+                q += frame(em.message)
+        for i, (master, _, q, dec) in enumerate(self.ports):
+            if q:
+                try:
+                    n = os.write(master, q)
+                except (BlockingIOError, OSError):
+                    n = 0
+                del q[:n]
+            try:
+                data = os.read(master, 4096)
+            except (BlockingIOError, OSError):
+                data = b""
+            for header, msg in dec.feed(data, now) if data else []:
+                self.rig.receive(now, header, msg, only=self.node_ids[i])
+        wait = min(max(self.rig.next_event_time() - self.now(), 0.0), MAX_WAIT_S)
+        select.select([m for m, *_ in self.ports], [], [], wait)
 
     def close(self) -> None:
-        self._stop.set()
-        if self._thread.is_alive():
-            self._thread.join(timeout=5)
+        self.stop()
         for master, slave, _, _ in self.ports:
             for fd in (master, slave):
                 try:
