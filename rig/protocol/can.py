@@ -27,6 +27,7 @@ from .messages import (
     Message,
     MsgType,
     ProtocolError,
+    VerdictCounts,
     decode,
 )
 
@@ -177,7 +178,7 @@ MESSAGE_VERDICTS = ("missing_start", "missing_end", "timeout", "toggle", "length
 FRAME_VERDICTS = ("bus_error", "foreign", "duplicate")
 
 
-class CanDecoder:
+class CanDecoder(VerdictCounts):
     """Reassembles CAN frames into messages, per identifier, in any interleaving.
 
     `counts` holds `ok` and one entry per verdict of SPEC 6.3; `frames_in`
@@ -195,16 +196,6 @@ class CanDecoder:
         self.frames_dropped = 0
         self.unknown_versions: dict[int, int] = {}  # node -> version seen
         self.last_error = ""
-
-    # Names shared with UartDecoder, so a pipeline can report either.
-    @property
-    def frames_ok(self) -> int:
-        """Messages accepted (UartDecoder's name: one UART frame is one message)."""
-        return self.counts["ok"]
-
-    @property
-    def frames_rejected(self) -> int:
-        return sum(v for k, v in self.counts.items() if k != "ok")
 
     def pending(self) -> int:
         """Frames held in messages still being reassembled."""

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import struct
 import zlib
+from collections import Counter
 from dataclasses import dataclass, field
 from enum import IntEnum
 from typing import NamedTuple
@@ -75,6 +76,21 @@ class SensorPart(IntEnum):
 
 
 DISC_AXIS_NAMES = "XYZ"
+
+
+class VerdictCounts:
+    """What UART and CAN decoders both report: one count per verdict, `ok` the accepted."""
+
+    counts: Counter[str]
+
+    @property
+    def frames_ok(self) -> int:
+        """Messages accepted (one UART frame is one message)."""
+        return self.counts["ok"]
+
+    @property
+    def frames_rejected(self) -> int:
+        return sum(v for k, v in self.counts.items() if k != "ok")
 
 
 class ProtocolError(ValueError):

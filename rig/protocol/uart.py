@@ -10,7 +10,7 @@ from collections import Counter
 
 from cobs import cobs
 
-from .messages import MAX_MESSAGE, Header, Message, ProtocolError, decode
+from .messages import MAX_MESSAGE, Header, Message, ProtocolError, VerdictCounts, decode
 
 Received = tuple[Header, Message]
 
@@ -23,7 +23,7 @@ def frame(message: bytes) -> bytes:
     return cobs.encode(message) + DELIMITER
 
 
-class UartDecoder:
+class UartDecoder(VerdictCounts):
     """Streaming UART decoder: feed() bytes, get accepted messages back.
 
     `counts` holds one entry per verdict of SPEC 3 (`ok`, `crc`, ...),
@@ -38,14 +38,6 @@ class UartDecoder:
         self.bytes_in = 0
         self.unknown_versions: dict[int, int] = {}  # node -> version seen
         self.last_error: str = ""
-
-    @property
-    def frames_ok(self) -> int:
-        return self.counts["ok"]
-
-    @property
-    def frames_rejected(self) -> int:
-        return sum(v for k, v in self.counts.items() if k != "ok")
 
     def pending(self) -> int:
         """Bytes held waiting for a delimiter."""
