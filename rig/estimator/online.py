@@ -128,13 +128,46 @@ class _Cal:
 
 
 @dataclass
+class _Samples:
+    """A disc's recent samples: appended at the end, trimmed at the front, in arrays
+    with spare room (amortised appends instead of a copy of the history per block)."""
+
+    def __init__(self) -> None:
+        self._t, self._phase, self._a = np.zeros(0), np.zeros(0), np.zeros(0)
+        self._bad = np.zeros(0, bool)
+        self._lo = self._hi = 0
+
+    t = property(lambda self: self._t[self._lo:self._hi])
+    phase = property(lambda self: self._phase[self._lo:self._hi])  # unwrapped encoder angle
+    a = property(lambda self: self._a[self._lo:self._hi])
+    bad = property(lambda self: self._bad[self._lo:self._hi])
+
+    def __len__(self) -> int:
+        return self._hi - self._lo
+
+    def append(self, t: np.ndarray, phase: np.ndarray, a: np.ndarray, bad: np.ndarray) -> None:
+        n, m = len(t), self._hi - self._lo
+        if self._hi + n > len(self._t):  # new arrays: views handed out earlier stay intact
+            cap = max(2 * (m + n), 4096)
+            for name in ("_t", "_phase", "_a", "_bad"):
+                old = getattr(self, name)
+                new = np.zeros(cap, old.dtype)
+                new[:m] = old[self._lo:self._hi]
+                setattr(self, name, new)
+            self._lo, self._hi = 0, m
+        sl = slice(self._hi, self._hi + n)
+        self._t[sl], self._phase[sl], self._a[sl], self._bad[sl] = t, phase, a, bad
+        self._hi += n
+
+    def drop(self, n: int) -> None:
+        self._lo += min(n, self._hi - self._lo)
+
+
+@dataclass
 class _DiscBuffer:
     info: DeviceInfo
     segment: int
-    t: np.ndarray = field(default_factory=lambda: np.zeros(0))
-    phase: np.ndarray = field(default_factory=lambda: np.zeros(0))  # unwrapped encoder angle
-    a: np.ndarray = field(default_factory=lambda: np.zeros(0))
-    bad: np.ndarray = field(default_factory=lambda: np.zeros(0, bool))
+    samples: _Samples = field(default_factory=_Samples)
     rate: float = float("nan")
     a_ref: float | None = None  # fixed offset for the sums: same result however chunked
     last_angle: float | None = None  # the newest raw encoder angle, its whole turns and time
@@ -145,6 +178,11 @@ class _DiscBuffer:
     fp_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
     fp_wd: np.ndarray = field(default_factory=lambda: np.zeros(0))
     fp_k: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+
+    t = property(lambda self: self.samples.t)
+    phase = property(lambda self: self.samples.phase)
+    a = property(lambda self: self.samples.a)
+    bad = property(lambda self: self.samples.bad)
 
     def angle_offset(self, rate: np.ndarray) -> np.ndarray:
         """Sensitive-axis angle minus encoder angle, at the instant a value describes.
@@ -311,13 +349,11 @@ class OnlineEstimator:
         turns = unwrap_turns(ns.angle, ns.t, buf.last_angle, buf.last_turns, prev_t, hint)
         buf.last_angle, buf.last_turns, buf.last_t = float(ns.angle[-1]), int(turns[-1]), float(ns.t[-1])
         phase = ns.angle + TWO_PI * turns
-        buf.phase = np.concatenate((buf.phase, phase))
-        buf.t = np.concatenate((buf.t, ns.t))
-        buf.a = np.concatenate((buf.a, ns.accel))
-        buf.bad = np.concatenate((buf.bad, ns.bad))
-        n = min(len(buf.t), 64)
-        if n >= 2 and buf.t[-1] > buf.t[-n]:
-            buf.rate = float((buf.phase[-1] - buf.phase[-n]) / (buf.t[-1] - buf.t[-n]))
+        buf.samples.append(ns.t, phase, ns.accel, ns.bad)
+        t, ph = buf.t, buf.phase
+        n = min(len(t), 64)
+        if n >= 2 and t[-1] > t[-n]:
+            buf.rate = float((ph[-1] - ph[-n]) / (t[-1] - t[-n]))
         if self.t_first is None:
             self.t_first = float(ns.t[0])
 
@@ -688,8 +724,7 @@ class OnlineEstimator:
             keep_s = max(self.history_s, 3.0 * math.pi * self.turns / max(buf.rate, self.stall_rate))
             i = int(np.searchsorted(buf.t, t_done - keep_s))
             if i > 0:
-                for name in ("t", "phase", "a", "bad"):
-                    setattr(buf, name, getattr(buf, name)[i:])
+                buf.samples.drop(i)
 
 
 def _mean_finite(parts: list[list], k: int) -> np.ndarray:
