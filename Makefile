@@ -65,7 +65,7 @@ lint: $(STAMP)
 	$(BIN)/ruff format --check rig tests
 
 # Benchmarks report (tests/bench/results.json, results.md), they never assert timings.
-bench: $(STAMP)
+bench: $(STAMP) firmware
 	OMP_NUM_THREADS=1 OPENBLAS_NUM_THREADS=1 $(BIN)/python tests/bench/run.py
 
 clean:

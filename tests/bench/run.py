@@ -24,6 +24,7 @@ import numpy as np
 
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parents[1]))
+sys.path.insert(0, str(HERE))
 
 from rig.emulator.config import default_rig  # noqa: E402
 from rig.emulator.motion import Static  # noqa: E402
@@ -158,16 +159,18 @@ def bench_throughput(seconds: float) -> dict:
 
     res["rerun_logging"] = samples / min(rerun_logging() for _ in range(2))
 
-    def whole(with_rerun: bool):
+    def whole(with_rerun: bool, reads=chunks):
         with tempfile.TemporaryDirectory() as d:
             sink = RerunSink(save=Path(d) / "p.rrd") if with_rerun else None
             p = Pipeline(rerun=sink)
-            for data, t in chunks:
+            for data, t in reads:
                 p.feed_uart(data, t)
             p.finish()
 
     res["pipeline_no_rerun"] = samples / best_of(lambda: whole(False))
     res["pipeline_with_rerun"] = samples / best_of(lambda: whole(True), 2)
+    res["pipeline_bulk_no_rerun"] = samples / best_of(lambda: whole(False, bulk))
+    res["pipeline_bulk_with_rerun"] = samples / best_of(lambda: whole(True, bulk), 2)
     return res
 
 
@@ -234,21 +237,79 @@ def bench_memory(seconds: float) -> dict:
             "rss_mb_max": max(r for _, r in rss), "samples": p.summary()["samples"]}  # fmt: skip
 
 
+def bench_accuracy(seconds: float) -> dict:
+    """Estimator error against the bound, on the emulator with known truth: the paper's
+    flight (free-running least squares vs the Cramér–Rao bound) and the paper's rig at
+    rest (encoder-synchronous four-point vs its sigma/2 bound; four-point over LS)."""
+    from rig.emulator.scenarios import lookup
+    from rig.emulator.simulate import simulate
+    from rig.report import build, replay
+
+    out = {}
+    for name in ("paper", "paper-static"):
+        motion, cfg = lookup(name)
+        with tempfile.TemporaryDirectory() as d:
+            cap = Path(d) / "a.rigcap"
+            res = simulate(motion, cfg, seconds, seed=1, capture=cap)
+            est, _ = replay(cap)
+        rep = build(est, res.truth, 1.0 / 200.0, settle_s=1.0)
+        out[name] = {ax: {"ls_std_over_crb": rep[f"f{ax}"]["ls_over_crb"],
+                          "four_point_native_std_over_bound": rep[f"f{ax}"]["four_point_native_over_bound"],
+                          "four_point_over_ls_std": rep[f"f{ax}"]["four_point_native"]["std"]
+                          / rep[f"f{ax}"]["least_squares"]["std"],
+                          "ls_mean_error": rep[f"f{ax}"]["least_squares"]["mean"]}
+                     for ax in ("x", "y", "z")}  # fmt: skip
+        out[name]["seconds"] = seconds
+    return out
+
+
+FIRMWARE = HERE.parents[1] / "firmware"
+FW_IMAGES = {"qemu": FIRMWARE / "build/qemu/ports/qemu/rig_qemu.elf",
+             "stm32g431": FIRMWARE / "build/stm32g431/ports/stm32g431/rig_stm32g431.elf"}  # fmt: skip
+
+
+def bench_firmware() -> dict:
+    """Flash and RAM per cross-built port (`make firmware` builds them; `make bench`
+    depends on it), and the sample path's instructions per sample counted by QEMU."""
+    import shutil
+    import subprocess
+
+    from firmware_bench import instructions_per_sample
+
+    out: dict = {}
+    if shutil.which("arm-none-eabi-size") is None or not all(p.exists() for p in FW_IMAGES.values()):
+        return {"missing": "arm-none-eabi toolchain or images (run make firmware)"}
+    for port, elf in FW_IMAGES.items():
+        line = subprocess.run(["arm-none-eabi-size", str(elf)], check=True, capture_output=True,
+                              text=True).stdout.splitlines()[1].split()  # fmt: skip
+        text, data, bss = (int(x) for x in line[:3])
+        out[port] = {"flash_bytes": text + data, "ram_bytes": data + bss}
+    if shutil.which("qemu-system-arm") is not None:
+        with tempfile.TemporaryDirectory() as d:
+            out["instructions_per_sample"] = instructions_per_sample(FW_IMAGES["qemu"], Path(d) / "bench.bin")
+    return out
+
+
 def markdown(r: dict) -> str:
     caps = r["links"]
     names = list(caps)
-    lines = ["| stage | samples/s (one core) | " + " | ".join(f"× {n}" for n in names) + " |",
-             "|---|---|" + "---|" * len(names)]  # fmt: skip
+    lines = ["| stage | samples/s (one core) | " + " | ".join(f"× {n}" for n in names)
+             + " | share of one core at 3 × 4 kHz |", "|---|---|" + "---|" * (len(names) + 1)]  # fmt: skip
     for key, label in (("decode_uart", "decode (UART framing), 10 ms reads"),
-                       ("decode_uart_bulk", "decode (UART framing), 1 s blocks"),
+                       ("decode_uart_bulk", "decode (UART framing), 1 s reads"),
                        ("decode_can20", "decode (CAN 2.0 frames)"),
                        ("decode_canfd", "decode (CAN FD frames)"), ("estimator", "demodulation + fusion, 50 ms blocks"),
                        ("estimator_bulk", "demodulation + fusion, 1 s blocks"),
-                       ("rerun_logging", "rerun logging"), ("pipeline_no_rerun", "whole pipeline, no rerun"),
-                       ("pipeline_with_rerun", "whole pipeline with rerun")):  # fmt: skip
-        v = r["throughput"][key]
+                       ("rerun_logging", "rerun logging"), ("pipeline_no_rerun", "whole pipeline, 10 ms reads"),
+                       ("pipeline_with_rerun", "whole pipeline with rerun, 10 ms reads"),
+                       ("pipeline_bulk_no_rerun", "whole pipeline, 1 s reads"),
+                       ("pipeline_bulk_with_rerun", "whole pipeline with rerun, 1 s reads")):  # fmt: skip
+        v = r["throughput"].get(key)
+        if v is None:
+            continue
         lines.append(f"| {label} | {v / 1e6:.2f} M | "
-                     + " | ".join(f"{v / caps[n]['max_samples_per_s']:.0f}×" for n in names) + " |")  # fmt: skip
+                     + " | ".join(f"{v / caps[n]['max_samples_per_s']:.0f}×" for n in names)
+                     + f" | {100 * 12000 / v:.1f} % |")  # fmt: skip
     lines.append("")
     lines.append("| link | most samples/s it carries | sample payload share of wire bits | load at 3 × 4 kHz |")
     lines.append("|---|---|---|---|")
@@ -261,6 +322,27 @@ def markdown(r: dict) -> str:
                  f"p99 {1e3 * lat['p99_s']:.1f} ms, of which the window's own half-length is "
                  f"{1e3 * lat['window_half_s']:.1f} ms: beyond it p50 {1e3 * lat['p50_beyond_window_s']:.1f} ms, "
                  f"p99 {1e3 * lat['p99_beyond_window_s']:.1f} ms.")  # fmt: skip
+    acc = r.get("accuracy")
+    if acc:
+        lines.append("")
+        lines.append("| estimator, emulated with known truth | x | y | z |")
+        lines.append("|---|---|---|---|")
+        for name, key, label in (("paper", "ls_std_over_crb", "flight, paper rig: least-squares std / CRB"),
+                                 ("paper-static", "ls_std_over_crb", "at rest, paper rig: least-squares std / CRB"),
+                                 ("paper-static", "four_point_native_std_over_bound",
+                                  "at rest, paper rig: four-point std / (sigma/2)"),
+                                 ("paper-static", "four_point_over_ls_std", "at rest: four-point std / LS std"),
+                                 ("paper", "four_point_over_ls_std", "flight: four-point std / LS std")):  # fmt: skip
+            lines.append(f"| {label} | " + " | ".join(f"{acc[name][ax][key]:.2f}" for ax in "xyz") + " |")
+    fw = r.get("firmware")
+    if fw and "missing" not in fw:
+        lines.append("")
+        ips = fw.get("instructions_per_sample", {})
+        lines.append("Firmware: " + ", ".join(f"{p} {fw[p]['flash_bytes']} B flash / {fw[p]['ram_bytes']} B RAM"
+                                              for p in FW_IMAGES)
+                     + (f"; {ips['total']:.0f} Cortex-M3 instructions per sample (data-ready ISR {ips['isr']:.0f}, "
+                        f"batch+encode+frame {ips['framing']:.0f}, UART drain {ips['drain']:.0f})" if ips else "")
+                     + ".")  # fmt: skip
     m = r["memory"]
     lines.append(f"Memory over a {m['session_s']:.0f} s full-rate session ({m['samples']} samples, into rerun): "
                  f"RSS {m['rss_mb_start']:.0f} MB at the start, {m['rss_mb_end']:.0f} MB at the end, "
@@ -272,12 +354,22 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--seconds", type=float, default=10.0, help="emulated seconds for throughput")
     ap.add_argument("--latency", type=float, default=8.0, help="seconds of live pty session")
-    ap.add_argument("--soak", type=float, default=120.0, help="emulated seconds for the memory run (600: 10 min)")
+    ap.add_argument("--soak", type=float, default=600.0, help="emulated seconds for the memory run (10 min)")
+    ap.add_argument("--accuracy", type=float, default=30.0, help="emulated seconds per accuracy run")
     args = ap.parse_args()
-    r = {"machine": {"python": platform.python_version(), "cpu": platform.processor() or platform.machine(),
-                     "cores": os.cpu_count()},  # fmt: skip
-         "links": link_capacities(), "throughput": bench_throughput(args.seconds),
-         "latency": bench_latency(args.latency), "memory": bench_memory(args.soak)}
+    r = {
+        "machine": {
+            "python": platform.python_version(),
+            "cpu": platform.processor() or platform.machine(),
+            "cores": os.cpu_count(),
+        },  # fmt: skip
+        "links": link_capacities(),
+        "throughput": bench_throughput(args.seconds),
+        "latency": bench_latency(args.latency),
+        "accuracy": bench_accuracy(args.accuracy),
+        "firmware": bench_firmware(),
+        "memory": bench_memory(args.soak),
+    }
     (HERE / "results.json").write_text(json.dumps(r, indent=2) + "\n")
     table = markdown(r)
     (HERE / "results.md").write_text(table + "\n")
