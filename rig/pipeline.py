@@ -15,6 +15,7 @@ import numpy as np
 from .estimator.online import Estimates, OnlineEstimator
 from .nodes import NodeTracker
 from .protocol.can import CanDecoder
+from .protocol.messages import SampleBatch
 from .protocol.uart import UartDecoder
 from .transport.can_link import FLAG_ERR, FLAG_EXT, FLAG_RTR
 from .viz import RerunSink
@@ -36,6 +37,12 @@ class Pipeline:
     rerun: RerunSink | None = None
     keep_estimates: bool = True
     min_rows: int = 10  # compute once this many output rows are ready (values do not depend on it)
+    # Sample batches are held up to this long (host time) and then tracked and
+    # estimated together: far fewer per-call costs at live read sizes. Any other
+    # message (info, status, ACK, time sync) passes at once and takes the held
+    # batches with it. The decision depends only on the records, so a replay
+    # holds exactly what the live run held.
+    hold_s: float = 0.02
     decoder: UartDecoder = field(default_factory=UartDecoder)
     tracker: NodeTracker = field(default_factory=NodeTracker)
 
@@ -47,6 +54,8 @@ class Pipeline:
         self._rates = _Rates()
         self.t_last = float("nan")
         self.unaligned_time = False  # host times missing: nodes aligned on their first sample
+        self._held: list = []  # (header, SampleBatch) not yet tracked
+        self._held_since = math.nan
 
     def feed_uart(self, data: bytes, t_host: float, channel: int = 0) -> None:
         dec = self.uart_decoders.get(channel)
@@ -83,6 +92,20 @@ class Pipeline:
             return
         if math.isnan(t_host):
             self.unaligned_time = True
+        samples_only = all(isinstance(m, SampleBatch) for _, m in received)
+        if self._held or (self.hold_s > 0 and samples_only):
+            if not self._held:
+                self._held_since = t_host
+            self._held.extend(received)
+            if samples_only and 0.0 <= t_host - self._held_since < self.hold_s:  # (False for NaN times)
+                if math.isfinite(t_host):
+                    self.t_last = t_host
+                    self._link_stats(t_host)
+                return
+            received, self._held = self._held, []
+        self._track(received, t_host)
+
+    def _track(self, received, t_host: float) -> None:
         for ns in self.tracker.ingest(received, t_host):
             info = self.tracker.nodes[ns.node].info
             assert info is not None
@@ -120,9 +143,17 @@ class Pipeline:
         if self.rerun is not None:
             self.rerun.link(t, stats)
 
+    def flush_held(self) -> None:
+        """Track and estimate the held sample batches now (at the end, or before a
+        caller reads the tracker's state)."""
+        if self._held:
+            received, self._held = self._held, []
+            self._track(received, self.t_last)
+
     def finish(self) -> None:
         for d in self._decoders():
             d.flush()
+        self.flush_held()
         self._emit(self.estimator.update(1))
         if self.rerun is not None:
             self.rerun.close()
