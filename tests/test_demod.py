@@ -119,13 +119,14 @@ def _free_running(rng, odr=4000.0, dur=1.5):
     return t, phi, a, np.zeros(len(t), bool)
 
 
+@pytest.mark.parametrize("origin", [None, 0, 17])
 @pytest.mark.parametrize("model", list(MODELS))
-def test_least_squares_equals_a_direct_fit_of_each_window(rng, model):
-    # The running-sum fast path against the plain fit, window by window.
+def test_least_squares_equals_a_direct_fit_of_each_window(rng, model, origin):
+    # Both window-sum paths (per window; from blocks fixed in the stream) against the plain fit.
     t, phi, a, bad = _free_running(rng)
     turns = 3.0 if model in ("full", "quadratic") else 1.0  # (a 1-turn quadratic fit is ill-conditioned)
     t_out = np.array([0.3, 0.31234, 0.5, 0.7499, 0.75, 0.7501, 1.0, 1.2])  # across time-origin grid lines
-    r = least_squares(t, phi, a, bad, t_out, turns, model=model)
+    r = least_squares(t, phi, a, bad, t_out, turns, model=model, origin=origin)
     assert r.valid.all()
     for i, t_c in enumerate(t_out):
         x, sigma2, cov, n = _reference_fit(t, phi, a, t_c, turns, model)
@@ -137,21 +138,24 @@ def test_least_squares_equals_a_direct_fit_of_each_window(rng, model):
         assert [r.var_f1[i], r.var_dc[i], r.cov_f12[i]] == pytest.approx(want, rel=1e-5, abs=1e-15)
 
 
-def test_least_squares_does_not_depend_on_how_rows_and_samples_are_split(rng):
+@pytest.mark.parametrize("blocked", [False, True])
+def test_least_squares_does_not_depend_on_how_rows_and_samples_are_split(rng, blocked):
     # Live and replay cut the stream differently: each row must come out bit for bit the same.
     t, phi, a, bad = _free_running(rng, dur=2.0)
     bad[int(np.searchsorted(t, 1.3))] = True
     keep = (t < 0.9) | (t > 0.905)  # a gap
     t, phi, a, bad = t[keep], phi[keep], a[keep], bad[keep]
     t_out = np.arange(0.2, 1.8, 0.005)
-    whole = least_squares(t, phi, a, bad, t_out, 3.0, model="quadratic", max_gap_s=3 / 4000)
+    whole = least_squares(t, phi, a, bad, t_out, 3.0, model="quadratic", max_gap_s=3 / 4000,
+                          origin=0 if blocked else None)  # fmt: skip
     assert 0 < whole.valid.sum() < len(t_out)
     for n_rows in (1, 7, 50):
         for s in range(0, len(t_out), n_rows):
             rows = slice(s, s + n_rows)
             lo, hi = np.searchsorted(t, [t_out[rows][0] - 0.15, t_out[rows][-1] + 0.15])
             part = least_squares(t[lo:hi], phi[lo:hi], a[lo:hi], bad[lo:hi], t_out[rows], 3.0,
-                                 model="quadratic", max_gap_s=3 / 4000)  # fmt: skip
+                                 model="quadratic", max_gap_s=3 / 4000,
+                                 origin=int(lo) if blocked else None)  # fmt: skip
             assert np.array_equal(part.valid, whole.valid[rows])
             for name in ("f1", "f2", "dc", "sigma", "h_f1", "var_dc"):
                 assert np.array_equal(getattr(part, name), getattr(whole, name)[rows], equal_nan=True), name

@@ -118,9 +118,11 @@ def _layout(model: str) -> _Layout:
     return _Layout(top, pos, m_x, m_q, r_x, r_q, binom, np.maximum(q - j, 0))
 
 
-def _power_sums(base: np.ndarray, u: np.ndarray, i0: np.ndarray, i1: np.ndarray, top: int) -> np.ndarray:
+def _power_sums(base: np.ndarray, u: np.ndarray, i0: np.ndarray, i1: np.ndarray, top: int,
+                origin: int | None = None) -> np.ndarray:
     """sum over each window [i0, i1) of u^j X for the base columns X (rows of `base`,
-    shape (X, n + 1), the last column zero): (windows, needed sums) in _Layout.pos order."""
+    shape (X, n + 1), the last column zero): (windows, needed sums) in _Layout.pos order.
+    `origin`: the stream position of sample 0, if known (_block_window_sums)."""
     n = len(u)
     upow = np.ones((top + 1, n + 1))
     for j in range(1, top + 1):
@@ -132,6 +134,8 @@ def _power_sums(base: np.ndarray, u: np.ndarray, i0: np.ndarray, i1: np.ndarray,
     np.multiply(base[_N_HH:_N_HH + _N_HA, None, :], upow[None, :h, :], out=cols[nh:nh + na].reshape(_N_HA, h, n + 1))
     cols[nh + na:] = base[_N_HH + _N_HA:]
     cols[:, n] = 0.0
+    if origin is not None:
+        return _block_window_sums(cols, i0, i1, origin)
     return _window_sums(cols, i0, i1, axis=1, padded=True)
 
 
@@ -187,10 +191,51 @@ def _window_sums(cols: np.ndarray, i0: np.ndarray, i1: np.ndarray, axis: int = 0
     return out
 
 
+BLOCK = 32  # samples per block of the stream (_block_window_sums)
+
+
+def _pair_sums(x: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """sum of x[:, a_k:b_k] for each k, each summed on its own and in order; 0 where b <= a.
+    (x carries a spare last column, so that b may be the end.)"""
+    idx = np.empty(2 * len(a), dtype=np.intp)
+    idx[0::2], idx[1::2] = a, b
+    out = np.add.reduceat(x, idx, axis=1)[:, 0::2]
+    out[:, b <= a] = 0.0
+    return out
+
+
+def _block_window_sums(cols: np.ndarray, i0: np.ndarray, i1: np.ndarray, origin: int) -> np.ndarray:
+    """_window_sums(cols, i0, i1, axis=1, padded=True), the same bit for bit however the
+    stream is cut, for a fraction of the additions, from blocks of BLOCK samples fixed
+    in the stream (sample j of cols is at stream position origin + j).
+
+    A window is its head up to the first block edge, the sums of the whole blocks
+    inside it (each block summed once, for every window that holds it), and its tail
+    from the last block edge: each piece is a function of samples inside the window
+    and of where the fixed edges fall, never of where the arrays begin. Windows that
+    hold no whole block are summed directly.
+    """
+    n = cols.shape[1] - 1
+    edges = np.arange((-origin) % BLOCK, n - BLOCK + 1, BLOCK)  # starts of the whole blocks here
+    if len(edges) == 0:
+        return _window_sums(cols, i0, i1, axis=1, padded=True)
+    blocks = np.empty((cols.shape[0], len(edges) + 1))
+    blocks[:, :-1] = np.add.reduceat(cols, np.append(edges, edges[-1] + BLOCK), axis=1)[:, :-1]
+    blocks[:, -1] = 0.0
+    ja = np.searchsorted(edges, i0, "left")  # first whole block inside each window
+    jb = np.searchsorted(edges + BLOCK, i1, "right")  # one past the last
+    inner = jb > ja
+    head_end = np.where(inner, edges[np.minimum(ja, len(edges) - 1)], i1)
+    tail_start = np.where(inner, edges[np.maximum(jb - 1, 0)] + BLOCK, i1)
+    out = (_pair_sums(cols, i0, head_end) + _pair_sums(blocks, np.where(inner, ja, 0), np.where(inner, jb, 0))
+           + _pair_sums(cols, tail_start, i1))  # fmt: skip
+    return out.T
+
+
 def least_squares(t: np.ndarray, phi: np.ndarray, a: np.ndarray, bad: np.ndarray,
                   t_out: np.ndarray, turns: float = 1.0, trend: bool = True,
                   max_gap_s: float = 0.0, model: str | None = None,
-                  t_shift: float = 0.0) -> LsResult:
+                  t_shift: float = 0.0, origin: int | None = None) -> LsResult:
     """Fit over `turns` revolutions centred on each t_out + t_shift.
 
     Models (columns; tau = time from the window centre):
@@ -206,6 +251,10 @@ def least_squares(t: np.ndarray, phi: np.ndarray, a: np.ndarray, bad: np.ndarray
     `max_gap_s` (default: 3 median sample periods) is the longest time step a
     window may contain and still be valid. `t_shift` moves every window
     (e.g. by the sensor's filter delay, so the value describes t_out).
+    `origin`: the position of sample 0 in the whole stream (samples since it
+    began), if known: the window sums then come from blocks fixed in the stream
+    (_block_window_sums, faster). Either way a row does not depend on how the
+    stream was cut.
     """
     model = model or ("trend" if trend else "const")
     if model not in MODELS:
@@ -252,7 +301,8 @@ def least_squares(t: np.ndarray, phi: np.ndarray, a: np.ndarray, bad: np.ndarray
     for g0, g1 in zip(starts, ends, strict=True):
         s0, s1 = int(i0[g0:g1].min()), int(i1[g0:g1].max())
         gbase = base[:, s0 - lo:s1 - lo + 1]  # its spare last sample is zeroed in _power_sums
-        w[g0:g1, lay.pos] = _power_sums(gbase, t[s0:s1] - anchor[g0], i0[g0:g1] - s0, i1[g0:g1] - s0, top)
+        w[g0:g1, lay.pos] = _power_sums(gbase, t[s0:s1] - anchor[g0], i0[g0:g1] - s0, i1[g0:g1] - s0, top,
+                                        None if origin is None else origin + s0)
     w = w.reshape(k, len(_BASE), top + 1)
     # tau = u - D, D the window centre in its group's local time:
     # sum tau^q X = sum_j C(q, j) (-D)^(q-j) sum u^j X, for every X and q at once.

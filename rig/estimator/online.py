@@ -3,7 +3,7 @@
 Samples arrive per node in host time. Each update appends them to a bounded
 per-node buffer, then computes every output-grid time whose windows are
 complete on every disc. Every output row is a function of the samples alone:
-window sums are taken per window (`demod._window_sums`), local time origins
+window sums come from blocks fixed in the stream (`demod.least_squares`), local time origins
 sit on a fixed grid, and the running state (rest calibration, incremental
 rate, attitude) is advanced over rows in grid order with fixed association
 (`_Attitude`), so the output does not depend on how the input was chunked.
@@ -130,12 +130,15 @@ class _Cal:
 @dataclass
 class _Samples:
     """A disc's recent samples: appended at the end, trimmed at the front, in arrays
-    with spare room (amortised appends instead of a copy of the history per block)."""
+    with spare room (amortised appends instead of a copy of the history per block).
+    `origin`: the stream position of the first kept sample (samples since the segment
+    began), which fixes the blocks of the window sums (demod.least_squares)."""
 
     def __init__(self) -> None:
         self._t, self._phase, self._a = np.zeros(0), np.zeros(0), np.zeros(0)
         self._bad = np.zeros(0, bool)
         self._lo = self._hi = 0
+        self.origin = 0
 
     t = property(lambda self: self._t[self._lo:self._hi])
     phase = property(lambda self: self._phase[self._lo:self._hi])  # unwrapped encoder angle
@@ -160,7 +163,9 @@ class _Samples:
         self._hi += n
 
     def drop(self, n: int) -> None:
-        self._lo += min(n, self._hi - self._lo)
+        n = min(n, self._hi - self._lo)
+        self._lo += n
+        self.origin += n
 
 
 @dataclass
@@ -408,8 +413,8 @@ class OnlineEstimator:
         t, ph, a, bad = buf.t[i0:i1], buf.phase[i0:i1], buf.a[i0:i1] - buf.a_ref, buf.bad[i0:i1]
         k = len(t_out)
         info = buf.info
-        ls = least_squares(t, ph, a, bad, t_out, self.turns, model=self.model,
-                           max_gap_s=buf.max_gap_s, t_shift=info.filter_delay_s)  # fmt: skip
+        ls = least_squares(t, ph, a, bad, t_out, self.turns, model=self.model, max_gap_s=buf.max_gap_s,
+                           t_shift=info.filter_delay_s, origin=buf.samples.origin + int(i0))  # fmt: skip
         ok = ls.valid & (ls.rate >= self.stall_rate)
         delta = buf.angle_offset(ls.rate)
         cd, sd = np.cos(delta), np.sin(delta)
