@@ -103,14 +103,18 @@ def bench_throughput(seconds: float) -> dict:
     res["decode_uart_bulk"] = samples / best_of(decode_uart_bulk)
 
     for fd, key in ((False, "decode_can20"), (True, "decode_canfd")):
+        # As a CAN host reads: every frame that arrived in 10 ms, reassembled, then tracked.
         frames = [(f, t) for m, t in zip(msgs, arrivals, strict=True) for f in segment(m, fd)]
+        keys = np.floor(np.array([t for _, t in frames]) / 0.01).astype(np.int64)
+        cuts = np.flatnonzero(np.diff(keys)) + 1
+        reads = [frames[a:b] for a, b in zip(np.r_[0, cuts], np.r_[cuts, len(frames)], strict=True)]
 
-        def decode_can(frames=frames):
+        def decode_can(reads=reads):
             dec, tr = CanDecoder(), NodeTracker()
-            for (can_id, data), t in frames:
-                got = dec.feed_frame(can_id, data, t)
-                if got is not None:
-                    tr.ingest([got], t)
+            for read in reads:
+                got = [dec.feed_frame(can_id, data, t) for (can_id, data), t in read]
+                t_read = read[-1][1]
+                tr.ingest([g for g in got if g is not None], t_read)
 
         res[key] = samples / best_of(decode_can)
 
@@ -297,8 +301,9 @@ def markdown(r: dict) -> str:
              + " | share of one core at 3 × 4 kHz |", "|---|---|" + "---|" * (len(names) + 1)]  # fmt: skip
     for key, label in (("decode_uart", "decode (UART framing), 10 ms reads"),
                        ("decode_uart_bulk", "decode (UART framing), 1 s reads"),
-                       ("decode_can20", "decode (CAN 2.0 frames)"),
-                       ("decode_canfd", "decode (CAN FD frames)"), ("estimator", "demodulation + fusion, 50 ms blocks"),
+                       ("decode_can20", "decode (CAN 2.0 frames), 10 ms reads"),
+                       ("decode_canfd", "decode (CAN FD frames), 10 ms reads"),
+                       ("estimator", "demodulation + fusion, 50 ms blocks"),
                        ("estimator_bulk", "demodulation + fusion, 1 s blocks"),
                        ("rerun_logging", "rerun logging"), ("pipeline_no_rerun", "whole pipeline, 10 ms reads"),
                        ("pipeline_with_rerun", "whole pipeline with rerun, 10 ms reads"),
