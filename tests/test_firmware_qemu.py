@@ -25,6 +25,7 @@ import socket
 import struct
 import subprocess
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -33,6 +34,7 @@ import pytest
 from rig.pipeline import Pipeline
 from rig.protocol.messages import (
     Ack,
+    Calibration,
     Command,
     DeviceInfo,
     Opcode,
@@ -239,6 +241,23 @@ def test_command_round_trip(image: Path) -> None:
         later = host.samples_after(200)
         full = [b for b in later[1:] if b.n == 32]
         assert full and all(abs(b.span - 31 * TICK_HZ / 2000) <= 2 for b in full)
+
+        # SET_CALIBRATION (SPEC 5.5.1): refused whole for a bad length or value; accepted, the
+        # DEVICE_INFO right after the ACK and every later one carry it (RAM only on this port)
+        cal = Calibration(0.0123, -0.25, 0.002, 0.0015, 3e-6, 1.6e-4)
+        assert host.command(Opcode.SET_CALIBRATION, cal.pack()[:20]).result == 3
+        for bad in (replace(cal, filter_delay_s=0.2), replace(cal, radius_m=math.nan), replace(cal, scale=0.0),
+                    replace(cal, mount_angle_rad=-4.0), replace(cal, encoder_latency_s=math.inf)):  # fmt: skip
+            assert host.command(Opcode.SET_CALIBRATION, bad.pack()).result == 2, bad
+        ack = host.command(Opcode.SET_CALIBRATION, cal.pack())
+        assert ack.result == 0 and ack.opcode == Opcode.SET_CALIBRATION
+        after = host.msgs[host.msgs.index(ack) + 1 :]
+        info3 = next((m for m in after if isinstance(m, DeviceInfo)), None) or host.wait(
+            lambda m: isinstance(m, DeviceInfo))  # fmt: skip
+        assert Calibration.of(info3) == Calibration.unpack(cal.pack())  # the f32 values sent
+        assert info3.odr_hz == 2000.0 and info3.serial == info2.serial and info3.range == info2.range
+        host.command(Opcode.GET_INFO)
+        assert Calibration.of(host.wait(lambda m: isinstance(m, DeviceInfo))) == Calibration.unpack(cal.pack())
 
         assert host.command(Opcode.STOP).result == 0
         rc = proc.wait(timeout=20)

@@ -81,12 +81,27 @@ def _arg_check(c: Command) -> int:
     """The ACK result the argument check gives: unknown opcode, bad length (f32_arg refuses), or OK."""
     if c.opcode not in {int(o) for o in Opcode}:
         return AckResult.UNKNOWN_OPCODE
-    if c.opcode in (Opcode.SET_ODR, Opcode.SET_RANGE, Opcode.SET_SPEED):
-        try:
+    try:
+        if c.opcode in (Opcode.SET_ODR, Opcode.SET_RANGE, Opcode.SET_SPEED):
             c.f32_arg()
-        except ProtocolError:
-            return AckResult.BAD_LENGTH
+        elif c.opcode == Opcode.SET_CALIBRATION:
+            c.calibration_arg()
+    except ProtocolError:
+        return AckResult.BAD_LENGTH
     return AckResult.OK
+
+
+CAL_FIELDS = ("radius_m", "mount_angle_rad", "tilt_rad", "filter_delay_s", "encoder_latency_s", "scale")
+
+
+def _calibration_fields(c: Command) -> dict[str, Any]:
+    """SET_CALIBRATION's six values and the range check of SPEC 5.5.1 (null when the length is wrong)."""
+    try:
+        cal = c.calibration_arg()
+    except ProtocolError:
+        return {"calibration": None, "value_check": None}
+    check = AckResult.OK if cal.problem() is None else AckResult.BAD_ARGUMENT
+    return {"calibration": {k: _f32(getattr(cal, k)) for k in CAL_FIELDS}, "value_check": check}
 
 
 def _fields(m: Message) -> dict[str, Any]:
@@ -115,7 +130,8 @@ def _fields(m: Message) -> dict[str, Any]:
         return {"host_ns": m.host_ns, "t_rx": m.t_rx, "t_tx": m.t_tx}
     if isinstance(m, Command):
         arg = _f32(struct.unpack("<f", m.args)[0]) if len(m.args) == 4 else None
-        return {"opcode": m.opcode, "args": m.args.hex(), "arg_f32": arg, "arg_check": _arg_check(m)}
+        out = {"opcode": m.opcode, "args": m.args.hex(), "arg_f32": arg, "arg_check": _arg_check(m)}
+        return out | (_calibration_fields(m) if m.opcode == Opcode.SET_CALIBRATION else {})
     if isinstance(m, Ack):
         return {"opcode": m.opcode, "cmd_seq": m.cmd_seq, "result": m.result}
     raise AssertionError(f"unexpected message {m!r}")
@@ -211,6 +227,9 @@ def test_vectors_cover_the_protocol():
     commands = [m for m in ok if isinstance(m, Command)]
     assert {int(o) for o in Opcode} <= {c.opcode for c in commands if not c.args}
     assert {Opcode.SET_ODR, Opcode.SET_RANGE, Opcode.SET_SPEED} <= {c.opcode for c in commands if len(c.args) == 4}
+    cals = [c for c in commands if c.opcode == Opcode.SET_CALIBRATION and len(c.args) == 24]
+    problems = {(c.calibration_arg().problem() or "ok").split()[0] for c in cals}
+    assert problems == {"ok", *CAL_FIELDS}, "SET_CALIBRATION accepted, and refused for each of its fields"
     assert {int(r) for r in AckResult} <= {m.result for m in ok if isinstance(m, Ack)}
     assert (1 << 64) - 1 in {m.host_ns for m in ok if isinstance(m, TimesyncReq | TimesyncResp)}
     assert -32768 in {m.temperature_cC for m in ok if isinstance(m, Status)}

@@ -67,6 +67,16 @@ typedef struct {
     void *ctx;
 } rig_link_t;
 
+/* Non-volatile storage of one small record (the node's calibration, rig_node_set_store). read()
+ * copies the stored n bytes (false: nothing readable); write() replaces the record with n bytes
+ * (false: not stored). write() may stall the CPU (a flash page erase): the node calls it only
+ * while not streaming. A port without non-volatile memory has none: the node keeps it in RAM. */
+typedef struct {
+    bool (*read)(void *ctx, uint8_t *data, size_t n);
+    bool (*write)(void *ctx, const uint8_t *data, size_t n);
+    void *ctx;
+} rig_store_t;
+
 #ifdef __cplusplus
 }
 #endif

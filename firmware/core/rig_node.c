@@ -62,6 +62,54 @@ bool rig_node_init(rig_node_t *n, const rig_node_config_t *cfg, rig_sensor_t sen
     return true; /* DEVICE_INFO and STATUS go out at the first poll (next_info = next_status = 0) */
 }
 
+/* ------------------------------------------------------------------ calibration record */
+
+static void calibration_record(uint8_t rec[RIG_CALIBRATION_RECORD_SIZE], const rig_calibration_t *cal)
+{
+    rig_put_u32(rec, RIG_CALIBRATION_MAGIC);
+    rig_calibration_pack(rec + 4, cal);
+    rig_put_u32(rec + 4 + RIG_CALIBRATION_SIZE, rig_crc32(0, rec, 4 + RIG_CALIBRATION_SIZE));
+}
+
+bool rig_node_set_store(rig_node_t *n, rig_store_t store)
+{
+    n->store = store;
+    uint8_t rec[RIG_CALIBRATION_RECORD_SIZE];
+    if (store.read == NULL || !store.read(store.ctx, rec, sizeof rec) ||
+        rig_get_u32(rec) != RIG_CALIBRATION_MAGIC ||
+        rig_get_u32(rec + 4 + RIG_CALIBRATION_SIZE) != rig_crc32(0, rec, 4 + RIG_CALIBRATION_SIZE)) {
+        return false; /* erased flash, a torn write: the built-in constants stay */
+    }
+    rig_command_t cmd = {RIG_OP_SET_CALIBRATION, RIG_CALIBRATION_SIZE, rec + 4};
+    rig_calibration_t cal;
+    if (rig_calibration_parse(&cmd, &cal) != RIG_ACK_OK) {
+        return false;
+    }
+    rig_calibration_apply(&n->cfg.info, &cal);
+    return true;
+}
+
+static rig_ack_result_t set_calibration(rig_node_t *n, const rig_command_t *cmd)
+{
+    rig_calibration_t cal;
+    rig_ack_result_t r = rig_calibration_parse(cmd, &cal);
+    if (r != RIG_ACK_OK) {
+        return r; /* taken whole or not at all */
+    }
+    if (n->store.write != NULL) {
+        if (rig_node_streaming(n)) {
+            return RIG_ACK_NOT_ALLOWED; /* a flash erase would stall the sample interrupt */
+        }
+        uint8_t rec[RIG_CALIBRATION_RECORD_SIZE];
+        calibration_record(rec, &cal);
+        if (!n->store.write(n->store.ctx, rec, sizeof rec)) {
+            return RIG_ACK_NOT_ALLOWED;
+        }
+    }
+    rig_calibration_apply(&n->cfg.info, &cal);
+    return RIG_ACK_OK;
+}
+
 /* ------------------------------------------------------------------ sample path (interrupt) */
 
 void rig_node_data_ready(rig_node_t *n, uint32_t t_capture)
@@ -288,6 +336,10 @@ static rig_ack_result_t apply(rig_node_t *n, const rig_command_t *cmd, bool *inf
         n->frames_sent = 0;
         n->tx_errors = 0;
         return RIG_ACK_OK;
+    case RIG_OP_SET_CALIBRATION:
+        r = set_calibration(n, cmd);
+        *info = r == RIG_ACK_OK; /* the new constants go out right after the ACK (SPEC 5.5.1) */
+        return r;
     default:
         break;
     }

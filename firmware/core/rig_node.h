@@ -87,6 +87,7 @@ typedef struct {
     rig_node_ops_t ops;
     rig_link_t link;
     rig_clock_t clock;
+    rig_store_t store; /* where SET_CALIBRATION persists; read/write NULL: RAM only */
 
     /* shared between the sample path (producer) and the main loop */
     rig_ring_t ring;
@@ -123,6 +124,15 @@ void rig_node_config_defaults(rig_node_config_t *cfg, uint8_t node_id);
 /* false if the config cannot work (node id, batch size 1..RIG_NODE_MAX_BATCH, encoder bits). */
 bool rig_node_init(rig_node_t *n, const rig_node_config_t *cfg, rig_sensor_t sensor, rig_node_ops_t ops,
                    rig_link_t link, rig_clock_t clock);
+
+/* The stored calibration record: magic, the 24 argument bytes of SET_CALIBRATION, CRC-32 of both. */
+#define RIG_CALIBRATION_MAGIC 0x4C414352u /* "RCAL" */
+#define RIG_CALIBRATION_RECORD_SIZE (4u + RIG_CALIBRATION_SIZE + 4u) /* 32: four flash double-words */
+
+/* Optional, after rig_node_init: where SET_CALIBRATION persists (rig_hal.h). A valid record in
+ * the store (magic, CRC, SPEC 5.5.1 ranges) is applied to the DEVICE_INFO now; returns whether
+ * one was. Without a store the node keeps a calibration in RAM until reset. */
+bool rig_node_set_store(rig_node_t *n, rig_store_t store);
 
 /* Interrupt context: one data-ready edge, with the timestamp it latched. */
 void rig_node_data_ready(rig_node_t *n, uint32_t t_capture);

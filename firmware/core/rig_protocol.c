@@ -1,6 +1,7 @@
 /* rig wire protocol, version 1: messages (protocol/SPEC.md, sections 2 and 5). */
 #include "rig_protocol.h"
 
+#include <math.h>
 #include <string.h>
 
 _Static_assert(sizeof(float) == 4, "f32 fields need a 32-bit float");
@@ -396,7 +397,59 @@ rig_ack_result_t rig_command_parse(const rig_command_t *cmd, float *arg)
             *arg = rig_get_f32(cmd->args);
         }
         return RIG_ACK_OK;
+    case RIG_OP_SET_CALIBRATION:
+        return (cmd->args_len == RIG_CALIBRATION_SIZE && cmd->args != NULL) ? RIG_ACK_OK : RIG_ACK_BAD_LENGTH;
     default:
         return RIG_ACK_UNKNOWN_OPCODE;
     }
+}
+
+/* SPEC 5.5.1's bounds as f32: these literals round to 0x40490FDB, 0x3FC90FDB and 0x3DCCCCCD. */
+#define CAL_PI_F 3.14159265358979f
+#define CAL_HALF_PI_F 1.57079632679490f
+#define CAL_MAX_DELAY_F 0.1f
+
+rig_ack_result_t rig_calibration_check(const rig_calibration_t *c)
+{
+    /* every comparison is false for NaN, so a NaN field fails its own check */
+    bool ok = c->radius_m > 0.0f && c->radius_m <= 1.0f && fabsf(c->mount_angle_rad) <= CAL_PI_F &&
+              fabsf(c->tilt_rad) <= CAL_HALF_PI_F && c->filter_delay_s >= 0.0f &&
+              c->filter_delay_s <= CAL_MAX_DELAY_F && c->encoder_latency_s >= 0.0f &&
+              c->encoder_latency_s <= CAL_MAX_DELAY_F && c->scale > 0.0f && isfinite(c->scale);
+    return ok ? RIG_ACK_OK : RIG_ACK_BAD_ARGUMENT;
+}
+
+rig_ack_result_t rig_calibration_parse(const rig_command_t *cmd, rig_calibration_t *cal)
+{
+    if (cmd->opcode != RIG_OP_SET_CALIBRATION || rig_command_parse(cmd, NULL) != RIG_ACK_OK) {
+        return RIG_ACK_BAD_LENGTH;
+    }
+    const uint8_t *p = cmd->args;
+    cal->radius_m = rig_get_f32(p);
+    cal->mount_angle_rad = rig_get_f32(p + 4);
+    cal->tilt_rad = rig_get_f32(p + 8);
+    cal->filter_delay_s = rig_get_f32(p + 12);
+    cal->encoder_latency_s = rig_get_f32(p + 16);
+    cal->scale = rig_get_f32(p + 20);
+    return rig_calibration_check(cal);
+}
+
+void rig_calibration_pack(uint8_t out[RIG_CALIBRATION_SIZE], const rig_calibration_t *cal)
+{
+    rig_put_f32(out, cal->radius_m);
+    rig_put_f32(out + 4, cal->mount_angle_rad);
+    rig_put_f32(out + 8, cal->tilt_rad);
+    rig_put_f32(out + 12, cal->filter_delay_s);
+    rig_put_f32(out + 16, cal->encoder_latency_s);
+    rig_put_f32(out + 20, cal->scale);
+}
+
+void rig_calibration_apply(rig_device_info_t *info, const rig_calibration_t *cal)
+{
+    info->radius_m = cal->radius_m;
+    info->mount_angle_rad = cal->mount_angle_rad;
+    info->tilt_rad = cal->tilt_rad;
+    info->filter_delay_s = cal->filter_delay_s;
+    info->encoder_latency_s = cal->encoder_latency_s;
+    info->scale = cal->scale;
 }

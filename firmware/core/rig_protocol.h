@@ -43,6 +43,7 @@ extern "C" {
 #define RIG_TIMESYNC_REQ_SIZE 8u
 #define RIG_TIMESYNC_RESP_SIZE 16u
 #define RIG_ACK_SIZE 4u
+#define RIG_CALIBRATION_SIZE 24u /* SET_CALIBRATION's arguments: 6 x f32 (SPEC 5.5.1) */
 #define RIG_TEMPERATURE_NONE (-32768)
 
 typedef enum {
@@ -63,7 +64,8 @@ typedef enum {
     RIG_OP_SET_ODR = 5,
     RIG_OP_SET_RANGE = 6,
     RIG_OP_SET_SPEED = 7,
-    RIG_OP_RESET_COUNTERS = 8
+    RIG_OP_RESET_COUNTERS = 8,
+    RIG_OP_SET_CALIBRATION = 9
 } rig_opcode_t;
 
 typedef enum {
@@ -169,6 +171,16 @@ typedef struct {
     uint8_t result; /* rig_ack_result_t, or a code a newer node defines */
 } rig_ack_t;
 
+/* SET_CALIBRATION's arguments (SPEC 5.5.1), in wire order: the DEVICE_INFO fields of the same names. */
+typedef struct {
+    float radius_m;
+    float mount_angle_rad;
+    float tilt_rad;
+    float filter_delay_s;
+    float encoder_latency_s;
+    float scale;
+} rig_calibration_t;
+
 /* One message's content; `type` says which member is valid. */
 typedef struct {
     uint8_t type; /* rig_msg_type_t */
@@ -210,9 +222,20 @@ rig_verdict_t rig_decode(const uint8_t *buf, size_t len, rig_header_t *h, rig_ms
 
 /* A node's check of a COMMAND's arguments (SPEC 5.5): RIG_ACK_UNKNOWN_OPCODE for an opcode
  * this version does not define, RIG_ACK_BAD_LENGTH when an opcode that takes an f32 does not
- * get exactly 4 argument bytes, else RIG_ACK_OK, with the f32 in *arg for SET_ODR, SET_RANGE
- * and SET_SPEED (arg may be NULL). Range checks of the value are the node's. */
+ * get exactly 4 argument bytes (SET_CALIBRATION: 24), else RIG_ACK_OK, with the f32 in *arg for
+ * SET_ODR, SET_RANGE and SET_SPEED (arg may be NULL). Range checks of the value are the node's,
+ * but for SET_CALIBRATION, whose ranges the protocol fixes: rig_calibration_parse. */
 rig_ack_result_t rig_command_parse(const rig_command_t *cmd, float *arg);
+
+/* SET_CALIBRATION: RIG_ACK_BAD_LENGTH unless cmd carries exactly RIG_CALIBRATION_SIZE argument
+ * bytes; else the values into *cal and the range check of SPEC 5.5.1 (rig_calibration_check). */
+rig_ack_result_t rig_calibration_parse(const rig_command_t *cmd, rig_calibration_t *cal);
+/* SPEC 5.5.1's ranges: RIG_ACK_OK, or RIG_ACK_BAD_ARGUMENT for any field NaN, infinite or out of range. */
+rig_ack_result_t rig_calibration_check(const rig_calibration_t *cal);
+/* The 24 argument bytes of SET_CALIBRATION. */
+void rig_calibration_pack(uint8_t out[RIG_CALIBRATION_SIZE], const rig_calibration_t *cal);
+/* The six fields into a DEVICE_INFO. */
+void rig_calibration_apply(rig_device_info_t *info, const rig_calibration_t *cal);
 
 /* Little-endian helpers, exported for the ports and the tests. */
 void rig_put_u16(uint8_t *p, uint16_t v);

@@ -8,6 +8,7 @@
  * 5.5 prescribes, and framing then stream-decoding the bytes gives the same
  * verdict as decoding them directly.
  */
+#include <math.h>
 #include <stddef.h>
 #include <stdint.h>
 #include <stdlib.h>
@@ -42,6 +43,28 @@ static void check_command(const uint8_t *payload, size_t len)
             CHECK(memcmp(&want, &arg, sizeof arg) == 0);
         }
         break;
+    case RIG_OP_SET_CALIBRATION: {
+        CHECK(r == (c.args_len == RIG_CALIBRATION_SIZE ? RIG_ACK_OK : RIG_ACK_BAD_LENGTH));
+        rig_calibration_t cal;
+        rig_ack_result_t rc = rig_calibration_parse(&c, &cal);
+        if (r != RIG_ACK_OK) {
+            CHECK(rc == RIG_ACK_BAD_LENGTH);
+        } else {
+            /* accepted exactly when every field is finite and in range (SPEC 5.5.1), and packs back */
+            CHECK(rc == RIG_ACK_OK || rc == RIG_ACK_BAD_ARGUMENT);
+            CHECK(rc == rig_calibration_check(&cal));
+            uint8_t packed[RIG_CALIBRATION_SIZE];
+            rig_calibration_pack(packed, &cal);
+            CHECK(memcmp(packed, c.args, sizeof packed) == 0);
+            if (rc == RIG_ACK_OK) {
+                CHECK(isfinite(cal.radius_m) && isfinite(cal.mount_angle_rad) && isfinite(cal.tilt_rad) &&
+                      isfinite(cal.filter_delay_s) && isfinite(cal.encoder_latency_s) && isfinite(cal.scale));
+                CHECK(cal.radius_m > 0.0f && cal.scale > 0.0f && cal.filter_delay_s >= 0.0f &&
+                      cal.encoder_latency_s >= 0.0f);
+            }
+        }
+        break;
+    }
     case RIG_OP_START:
     case RIG_OP_STOP:
     case RIG_OP_GET_INFO:

@@ -3,6 +3,7 @@
  * check value, COBS edge cases, what the encoders refuse, the streaming
  * decoder's buffer limits, and random round trips.
  */
+#include <math.h>
 #include <setjmp.h>
 #include <stdarg.h>
 #include <stddef.h>
@@ -145,8 +146,57 @@ static void test_command_parse(void **state)
     assert_int_equal(rig_command_parse(&c, &arg), RIG_ACK_OK);
     c.opcode = 0;
     assert_int_equal(rig_command_parse(&c, &arg), RIG_ACK_UNKNOWN_OPCODE);
-    c.opcode = 9;
+    c.opcode = 10;
     assert_int_equal(rig_command_parse(&c, &arg), RIG_ACK_UNKNOWN_OPCODE);
+}
+
+static void test_calibration_parse(void **state)
+{
+    (void)state;
+    rig_calibration_t cal = {0.01f, -0.5f, 0.001f, 1.5e-3f, 2e-6f, 1.5e-4f}, got;
+    uint8_t args[RIG_CALIBRATION_SIZE + 1];
+    rig_calibration_pack(args, &cal);
+    rig_command_t c = {RIG_OP_SET_CALIBRATION, RIG_CALIBRATION_SIZE, args};
+    assert_int_equal(rig_command_parse(&c, NULL), RIG_ACK_OK);
+    assert_int_equal(rig_calibration_parse(&c, &got), RIG_ACK_OK);
+    assert_memory_equal(&cal, &got, sizeof cal);
+    c.args_len = RIG_CALIBRATION_SIZE - 1u;
+    assert_int_equal(rig_command_parse(&c, NULL), RIG_ACK_BAD_LENGTH);
+    assert_int_equal(rig_calibration_parse(&c, &got), RIG_ACK_BAD_LENGTH);
+    c.args_len = RIG_CALIBRATION_SIZE + 1u;
+    assert_int_equal(rig_calibration_parse(&c, &got), RIG_ACK_BAD_LENGTH);
+    c.opcode = RIG_OP_SET_ODR; /* not a SET_CALIBRATION */
+    c.args_len = RIG_CALIBRATION_SIZE;
+    assert_int_equal(rig_calibration_parse(&c, &got), RIG_ACK_BAD_LENGTH);
+    /* each field at and just past its bound (SPEC 5.5.1) */
+    struct {
+        float *field;
+        float ok, bad;
+    } bounds[] = {
+        {&cal.radius_m, 1.0f, nextafterf(1.0f, 2.0f)},
+        {&cal.radius_m, nextafterf(0.0f, 1.0f), 0.0f},
+        {&cal.mount_angle_rad, -3.14159265358979f, nextafterf(-3.14159265358979f, -4.0f)},
+        {&cal.tilt_rad, 1.57079632679490f, nextafterf(1.57079632679490f, 2.0f)},
+        {&cal.filter_delay_s, 0.1f, nextafterf(0.1f, 1.0f)},
+        {&cal.encoder_latency_s, -0.0f, -nextafterf(0.0f, 1.0f)},
+        {&cal.scale, nextafterf(0.0f, 1.0f), -0.0f},
+        {&cal.scale, 1e30f, INFINITY},
+        {&cal.tilt_rad, 0.0f, NAN},
+    };
+    for (size_t i = 0; i < sizeof bounds / sizeof bounds[0]; i++) {
+        rig_calibration_t keep = cal;
+        *bounds[i].field = bounds[i].ok;
+        assert_int_equal(rig_calibration_check(&cal), RIG_ACK_OK);
+        *bounds[i].field = bounds[i].bad;
+        assert_int_equal(rig_calibration_check(&cal), RIG_ACK_BAD_ARGUMENT);
+        cal = keep;
+    }
+    rig_device_info_t info;
+    memset(&info, 0, sizeof info);
+    info.odr_hz = 4000.0f;
+    rig_calibration_apply(&info, &cal);
+    assert_true(info.radius_m == cal.radius_m && info.scale == cal.scale && info.tilt_rad == cal.tilt_rad &&
+                info.odr_hz == 4000.0f);
 }
 
 static rig_verdict_t feed_all(rig_uart_decoder_t *d, const uint8_t *p, size_t len, int *ok)
@@ -330,6 +380,7 @@ int main(void)
         cmocka_unit_test(test_cobs_decode_rejects),
         cmocka_unit_test(test_encoders_refuse_what_the_spec_forbids),
         cmocka_unit_test(test_command_parse),
+        cmocka_unit_test(test_calibration_parse),
         cmocka_unit_test(test_uart_oversize_run),
         cmocka_unit_test(test_random_round_trips),
         cmocka_unit_test(test_random_garbage),

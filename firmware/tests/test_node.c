@@ -360,6 +360,137 @@ static void test_commands(void **state)
     assert_int_equal(node.commands, 11);
 }
 
+/* A fake non-volatile store: one record, writes refusable. */
+static uint8_t store_rec[64];
+static size_t store_len, store_writes;
+static bool store_fail;
+
+static bool store_read(void *ctx, uint8_t *data, size_t n)
+{
+    (void)ctx;
+    if (store_len != n) {
+        return false;
+    }
+    memcpy(data, store_rec, n);
+    return true;
+}
+
+static bool store_write(void *ctx, const uint8_t *data, size_t n)
+{
+    (void)ctx;
+    if (store_fail || n > sizeof store_rec) {
+        return false;
+    }
+    memcpy(store_rec, data, n);
+    store_len = n;
+    store_writes++;
+    return true;
+}
+
+static void command_cal(uint8_t seq, const rig_calibration_t *cal)
+{
+    uint8_t a[RIG_CALIBRATION_SIZE];
+    rig_calibration_pack(a, cal);
+    command(3, seq, RIG_OP_SET_CALIBRATION, a, sizeof a);
+}
+
+static void test_set_calibration(void **state)
+{
+    (void)state;
+    rig_node_poll(&node);
+    rig_device_info_t before = node.cfg.info;
+    rig_calibration_t cal = {0.0123f, -0.25f, 0.002f, 1.5e-3f, 3e-6f, 1.6e-4f};
+
+    /* refused: a bad length or a value out of range changes nothing, and sends no DEVICE_INFO */
+    uint8_t short_args[RIG_CALIBRATION_SIZE - 1] = {0};
+    command(3, 30, RIG_OP_SET_CALIBRATION, short_args, sizeof short_args);
+    assert_int_equal(last_ack()->result, RIG_ACK_BAD_LENGTH);
+    rig_calibration_t bad = cal;
+    bad.filter_delay_s = 0.2f;
+    size_t n0 = nsent;
+    command_cal(31, &bad);
+    assert_int_equal(last_ack()->result, RIG_ACK_BAD_ARGUMENT);
+    assert_int_equal(last_ack()->opcode, RIG_OP_SET_CALIBRATION);
+    assert_int_equal(nsent, n0 + 1);
+    bad = cal;
+    bad.radius_m = NAN;
+    command_cal(32, &bad);
+    assert_int_equal(last_ack()->result, RIG_ACK_BAD_ARGUMENT);
+    assert_memory_equal(&node.cfg.info, &before, sizeof before);
+
+    /* accepted (RAM only, no store): ACK, then DEVICE_INFO with the new values, and every later one */
+    n0 = nsent;
+    command_cal(33, &cal);
+    assert_int_equal(nsent, n0 + 2);
+    assert_int_equal(sent[n0].h.type, RIG_MSG_ACK);
+    assert_int_equal(sent[n0].m.u.ack.result, RIG_ACK_OK);
+    assert_int_equal(sent[n0 + 1].h.type, RIG_MSG_DEVICE_INFO);
+    const rig_device_info_t *d = &sent[n0 + 1].m.u.device_info;
+    assert_true(d->radius_m == cal.radius_m && d->mount_angle_rad == cal.mount_angle_rad &&
+                d->tilt_rad == cal.tilt_rad && d->filter_delay_s == cal.filter_delay_s &&
+                d->encoder_latency_s == cal.encoder_latency_s && d->scale == cal.scale);
+    assert_true(d->odr_hz == before.odr_hz && d->serial == before.serial && d->range == before.range);
+    n0 = nsent;
+    now_ticks += 6u * HZ; /* the periodic DEVICE_INFO carries it too */
+    rig_node_poll(&node);
+    bool seen = false;
+    for (size_t i = n0; i < nsent; i++) {
+        if (sent[i].h.type == RIG_MSG_DEVICE_INFO) {
+            seen = true;
+            assert_true(sent[i].m.u.device_info.radius_m == cal.radius_m);
+        }
+    }
+    assert_true(seen);
+    /* while streaming a RAM-only node takes it too */
+    command(3, 34, RIG_OP_START, NULL, 0);
+    cal.radius_m = 0.02f;
+    command_cal(35, &cal);
+    assert_int_equal(last_ack()->result, RIG_ACK_OK);
+    assert_true(node.cfg.info.radius_m == 0.02f);
+}
+
+static void test_calibration_store(void **state)
+{
+    (void)state;
+    store_len = store_writes = 0;
+    store_fail = false;
+    rig_store_t store = {store_read, store_write, NULL};
+    assert_false(rig_node_set_store(&node, store)); /* nothing stored yet */
+    rig_calibration_t cal = {0.0123f, 0.5f, -0.002f, 1e-3f, 0.0f, 1.7e-4f};
+    command(3, 40, RIG_OP_START, NULL, 0);
+    command_cal(41, &cal); /* a store that erases flash refuses while streaming */
+    assert_int_equal(last_ack()->result, RIG_ACK_NOT_ALLOWED);
+    assert_int_equal(store_writes, 0);
+    command(3, 42, RIG_OP_STOP, NULL, 0);
+    store_fail = true;
+    command_cal(43, &cal); /* a failed write: refused, nothing applied */
+    assert_int_equal(last_ack()->result, RIG_ACK_NOT_ALLOWED);
+    assert_true(node.cfg.info.radius_m != cal.radius_m);
+    store_fail = false;
+    command_cal(44, &cal);
+    assert_int_equal(last_ack()->result, RIG_ACK_OK);
+    assert_int_equal(store_writes, 1);
+    assert_int_equal(store_len, RIG_CALIBRATION_RECORD_SIZE);
+    assert_true(node.cfg.info.mount_angle_rad == 0.5f);
+
+    /* a reboot: a fresh node applies the stored record */
+    assert_int_equal(setup(NULL), 0);
+    assert_true(node.cfg.info.radius_m != cal.radius_m);
+    assert_true(rig_node_set_store(&node, store));
+    assert_true(node.cfg.info.radius_m == cal.radius_m && node.cfg.info.mount_angle_rad == cal.mount_angle_rad &&
+                node.cfg.info.tilt_rad == cal.tilt_rad && node.cfg.info.scale == cal.scale);
+    rig_node_poll(&node); /* and its boot DEVICE_INFO says so */
+    assert_int_equal(sent[0].h.type, RIG_MSG_DEVICE_INFO);
+    assert_true(sent[0].m.u.device_info.scale == cal.scale);
+
+    /* a torn or corrupted record is ignored */
+    assert_int_equal(setup(NULL), 0);
+    store_rec[10] ^= 0x40u;
+    rig_device_info_t built_in = node.cfg.info;
+    assert_false(rig_node_set_store(&node, store));
+    assert_memory_equal(&node.cfg.info, &built_in, sizeof built_in);
+}
+
 static void test_timesync(void **state)
 {
     (void)state;
@@ -525,6 +656,8 @@ int main(void)
         cmocka_unit_test_setup(test_overrun_counted, setup),
         cmocka_unit_test_setup(test_span_limit, setup),
         cmocka_unit_test_setup(test_commands, setup),
+        cmocka_unit_test_setup(test_set_calibration, setup),
+        cmocka_unit_test_setup(test_calibration_store, setup),
         cmocka_unit_test_setup(test_timesync, setup),
         cmocka_unit_test_setup(test_faults_flagged, setup),
         cmocka_unit_test_setup(test_disc_rate, setup),

@@ -197,6 +197,30 @@ static void check_fields(const vector_t *v, const rig_msg_t *m)
                 check_f32(v, f, "arg_f32", arg);
             }
         }
+        if (c->opcode == RIG_OP_SET_CALIBRATION) {
+            /* the six values and the range check of SPEC 5.5.1, as the Python codec gives them */
+            rig_calibration_t cal;
+            rig_ack_result_t r = rig_calibration_parse(c, &cal);
+            int cf = json_get(doc, f, "calibration");
+            assert_true(cf >= 0);
+            if (json_is_null(doc, cf)) {
+                assert_true(json_is_null(doc, json_get(doc, f, "value_check")));
+                assert_int_equal(r, RIG_ACK_BAD_LENGTH);
+            } else {
+                CHECK_U(f, "value_check", r);
+                check_f32(v, cf, "radius_m", cal.radius_m);
+                check_f32(v, cf, "mount_angle_rad", cal.mount_angle_rad);
+                check_f32(v, cf, "tilt_rad", cal.tilt_rad);
+                check_f32(v, cf, "filter_delay_s", cal.filter_delay_s);
+                check_f32(v, cf, "encoder_latency_s", cal.encoder_latency_s);
+                check_f32(v, cf, "scale", cal.scale);
+                uint8_t packed[RIG_CALIBRATION_SIZE];
+                rig_calibration_pack(packed, &cal);
+                assert_memory_equal(packed, c->args, RIG_CALIBRATION_SIZE);
+            }
+        } else {
+            assert_true(json_get(doc, f, "calibration") < 0);
+        }
         break;
     }
     case RIG_MSG_ACK:
@@ -490,7 +514,8 @@ static void test_vectors_cover_the_protocol(void **state)
     (void)state;
     int verdicts[RIG_VERDICT_COUNT] = {0};
     int types[8] = {0};
-    int opcode_plain[9] = {0}, opcode_f32[9] = {0}, results[6] = {0};
+    int opcode_plain[10] = {0}, opcode_f32[10] = {0}, results[6] = {0};
+    int cal_ok = 0, cal_refused = 0;
     int n1 = 0, n32 = 0, n200 = 0;
     for (int i = 0; i < nvectors; i++) {
         const vector_t *v = &vectors[i];
@@ -507,8 +532,12 @@ static void test_vectors_cover_the_protocol(void **state)
             n1 += m.u.samples.n == 1;
             n32 += m.u.samples.n == 32;
             n200 += m.u.samples.n == RIG_MAX_BATCH;
-        } else if (h.type == RIG_MSG_COMMAND && m.u.command.opcode >= 1 && m.u.command.opcode <= 8) {
+        } else if (h.type == RIG_MSG_COMMAND && m.u.command.opcode >= 1 && m.u.command.opcode <= 9) {
             (m.u.command.args_len == 4 ? opcode_f32 : opcode_plain)[m.u.command.opcode]++;
+            rig_calibration_t cal;
+            if (m.u.command.opcode == RIG_OP_SET_CALIBRATION && m.u.command.args_len == RIG_CALIBRATION_SIZE) {
+                *(rig_calibration_parse(&m.u.command, &cal) == RIG_ACK_OK ? &cal_ok : &cal_refused) += 1;
+            }
         } else if (h.type == RIG_MSG_ACK && m.u.ack.result <= 5) {
             results[m.u.ack.result]++;
         }
@@ -523,9 +552,10 @@ static void test_vectors_cover_the_protocol(void **state)
             fail_msg("no ok vector of type %d", t);
         }
     }
-    for (int op = 1; op <= 8; op++) {
+    for (int op = 1; op <= 9; op++) {
         assert_true(opcode_plain[op] > 0);
     }
+    assert_true(cal_ok > 0 && cal_refused > 0);
     for (int op = RIG_OP_SET_ODR; op <= RIG_OP_SET_SPEED; op++) {
         assert_true(opcode_f32[op] > 0);
     }

@@ -21,6 +21,7 @@ import re
 import struct
 import sys
 import zlib
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -44,7 +45,13 @@ from rig.protocol import (  # noqa: E402
     encode,
     frame,
 )
-from rig.protocol.messages import HEADER, pack_message, pack_sample_records  # noqa: E402
+from rig.protocol.messages import (  # noqa: E402
+    CALIBRATION_SIZE,
+    HEADER,
+    Calibration,
+    pack_message,
+    pack_sample_records,
+)
 
 CORPUS = ROOT / "firmware" / "fuzz" / "corpus"
 FILES = ("samples", "device_info", "status", "timesync", "command", "ack", "malformed")
@@ -52,7 +59,11 @@ FILES = ("samples", "device_info", "status", "timesync", "command", "ack", "malf
 HEADER_VERDICTS = ("ok", "unknown_version", "unknown_type", "malformed")
 # Opcodes taking one f32 argument; the others take none (SPEC 5.5).
 F32_OPCODES = (Opcode.SET_ODR, Opcode.SET_RANGE, Opcode.SET_SPEED)
-ACK_OK, ACK_UNKNOWN_OPCODE, ACK_BAD_LENGTH = 0, 1, 3
+ACK_OK, ACK_UNKNOWN_OPCODE, ACK_BAD_ARGUMENT, ACK_BAD_LENGTH = 0, 1, 2, 3
+# SET_CALIBRATION seeds for the fuzzer: accepted, refused by value, refused by length.
+EXTRA_SEEDS = ("command_set_calibration_typical", "command_set_calibration_radius_nan",
+               "command_set_calibration_23_bytes")  # fmt: skip
+CAL_FIELDS = ("radius_m", "mount_angle_rad", "tilt_rad", "filter_delay_s", "encoder_latency_s", "scale")
 
 
 def f32(x: float) -> dict[str, Any]:
@@ -163,10 +174,12 @@ class Builder:
         return out
 
     def corpus(self) -> dict[str, bytes]:
-        """Fuzz seeds: UART and message bytes of every malformed vector and of the first two of each other file."""
+        """Fuzz seeds: UART and message bytes of every malformed vector, of the first two of each other file, and
+        of EXTRA_SEEDS."""
         out = {}
         for file, vectors in self.files.items():
-            for v in vectors if file == "malformed" else vectors[:2]:
+            seeds = vectors if file == "malformed" else vectors[:2] + [v for v in vectors if v["name"] in EXTRA_SEEDS]
+            for v in seeds:
                 out[f"uart/{v['name']}"] = bytes.fromhex(v["uart"])
                 if v["message"] is not None:
                     out[f"message/{v['name']}"] = bytes.fromhex(v["message"])
@@ -354,11 +367,19 @@ def command_fields(c: Command) -> dict:
     arg = f32(struct.unpack("<f", c.args)[0]) if len(c.args) == 4 else None
     if c.opcode in F32_OPCODES:
         check = ACK_OK if len(c.args) == 4 else ACK_BAD_LENGTH
+    elif c.opcode == Opcode.SET_CALIBRATION:
+        check = ACK_OK if len(c.args) == CALIBRATION_SIZE else ACK_BAD_LENGTH
     elif c.opcode in tuple(Opcode):
         check = ACK_OK
     else:
         check = ACK_UNKNOWN_OPCODE
-    return {"opcode": c.opcode, "args": c.args.hex(), "arg_f32": arg, "arg_check": check}
+    out = {"opcode": c.opcode, "args": c.args.hex(), "arg_f32": arg, "arg_check": check}
+    if c.opcode == Opcode.SET_CALIBRATION:
+        # the six values and the node's range check of SPEC 5.5.1 (null: the length is wrong)
+        cal = Calibration.unpack(c.args) if check == ACK_OK else None
+        out["calibration"] = None if cal is None else {k: f32(getattr(cal, k)) for k in CAL_FIELDS}
+        out["value_check"] = None if cal is None else (ACK_OK if cal.problem() is None else ACK_BAD_ARGUMENT)
+    return out
 
 
 def add_command(b: Builder) -> None:
@@ -370,7 +391,7 @@ def add_command(b: Builder) -> None:
         b.ok("command", name, desc, c, seq, command_fields(c))
 
     for op in Opcode:
-        if op in F32_OPCODES:
+        if op in F32_OPCODES or op == Opcode.SET_CALIBRATION:
             continue
         one(f"command_{op.name.lower()}", f"{op.name}, no argument", Command(1, op))
     values = {Opcode.SET_ODR: 4000.0, Opcode.SET_RANGE: 8 * 9.80665, Opcode.SET_SPEED: 125.66370614359172}
@@ -390,11 +411,60 @@ def add_command(b: Builder) -> None:
         Command(1, Opcode.START, struct.pack("<f", 1.0)))  # fmt: skip
     one("command_start_broadcast", "START to every node (255)", Command(255, Opcode.START))
     one("command_stop_broadcast", "STOP to every node (255)", Command(255, Opcode.STOP))
-    for op in (0, 9, 0x7F, 0xFF):
+    add_set_calibration(one)
+    for op in (0, 10, 0x7F, 0xFF):
         one(f"command_unknown_opcode_{op}", f"opcode {op}: well formed, the node answers unknown opcode",
             Command(1, op, b"\x01\x02"))  # fmt: skip
     one("command_long_args", "GET_INFO with 1013 argument bytes, the largest COMMAND",
         Command(4, Opcode.GET_INFO, bytes(k & 0xFF for k in range(1013))))  # fmt: skip
+
+
+def add_set_calibration(one) -> None:
+    """SET_CALIBRATION (SPEC 5.5.1): accepted values, the bounds themselves, and each way to be refused."""
+    op = Opcode.SET_CALIBRATION
+    good = Calibration(0.0102, -0.0123, 0.002, 1.5e-3, 2e-6, 19.5e-6 * 9.80665)
+
+    def cal(name: str, desc: str, c: Calibration, node: int = 2) -> None:
+        one(f"command_set_calibration_{name}", f"SET_CALIBRATION {desc}", Command(node, op, c.pack()))
+
+    def bits(x: int) -> float:
+        return f32_bits(x)
+
+    cal("typical", "a measured calibration", good)
+    cal("bounds", "every field at its bound: radius 1, mount -pi, tilt pi/2, delays 0.1 and -0, "
+        "the smallest positive scale (all accepted)",
+        Calibration(1.0, -math.pi, math.pi / 2, 0.1, -0.0, bits(1)))  # fmt: skip
+    cal("broadcast", "to every node (255)", good, node=255)
+    refused = {
+        "radius_zero": ("radius 0", {"radius_m": 0.0}),
+        "radius_negative": ("radius -0.01", {"radius_m": -0.01}),
+        "radius_over_1": ("radius just above 1 m", {"radius_m": bits(0x3F800001)}),
+        "radius_nan": ("radius NaN", {"radius_m": math.nan}),
+        "mount_over_pi": ("mount angle one f32 above pi", {"mount_angle_rad": bits(0x40490FDC)}),
+        "mount_inf": ("mount angle -inf", {"mount_angle_rad": -math.inf}),
+        "tilt_over_half_pi": ("tilt one f32 above pi/2", {"tilt_rad": bits(0x3FC90FDC)}),
+        "tilt_nan": ("tilt NaN", {"tilt_rad": math.nan}),
+        "filter_delay_negative": ("filter delay -1 us", {"filter_delay_s": -1e-6}),
+        "filter_delay_over_max": ("filter delay one f32 above 0.1 s", {"filter_delay_s": bits(0x3DCCCCCE)}),
+        "encoder_latency_inf": ("encoder latency +inf", {"encoder_latency_s": math.inf}),
+        "encoder_latency_negative": ("encoder latency the smallest negative f32", {"encoder_latency_s": -bits(1)}),
+        "scale_zero": ("scale 0", {"scale": 0.0}),
+        "scale_negative_zero": ("scale -0", {"scale": -0.0}),
+        "scale_negative": ("scale negative", {"scale": -good.scale}),
+        "scale_inf": ("scale +inf", {"scale": math.inf}),
+        "scale_nan": ("scale NaN", {"scale": math.nan}),
+    }
+    for name, (desc, change) in refused.items():
+        c = replace(good, **change)
+        assert c.problem() is not None, name
+        cal(name, f"{desc}: well formed, the node answers bad argument", c)
+    one("command_set_calibration_no_args", "SET_CALIBRATION without its arguments: bad length", Command(1, op))
+    one("command_set_calibration_23_bytes", "SET_CALIBRATION with 23 argument bytes: bad length",
+        Command(1, op, good.pack()[:23]))  # fmt: skip
+    one("command_set_calibration_25_bytes", "SET_CALIBRATION with 25 argument bytes: bad length",
+        Command(1, op, good.pack() + b"\x01"))  # fmt: skip
+    one("command_set_calibration_f32", "SET_CALIBRATION with one f32 only: bad length",
+        Command(1, op, struct.pack("<f", 0.01)))  # fmt: skip
 
 
 def add_ack(b: Builder) -> None:

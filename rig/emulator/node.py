@@ -16,10 +16,12 @@ import numpy as np
 from ..protocol.messages import (
     ACCEL_BITS,
     BROADCAST_NODE,
+    CALIBRATION_SIZE,
     FLAG_ENC_ERR,
     FLAG_SAT,
     Ack,
     AckResult,
+    Calibration,
     Command,
     Message,
     Opcode,
@@ -88,6 +90,9 @@ class DiscNode:
         self.fixed_axis = (0, 1, 2)[(cfg.node - 1) % 3]
         self._reply_t = 0.0
         self.replies: list[tuple[float, Message]] = []  # (emission time, message), not yet sent
+        # SET_CALIBRATION (SPEC 5.5.1) and the range it came at: it changes what DEVICE_INFO reports,
+        # never the physics, which keep the configured truth.
+        self.calibration: tuple[Calibration, float] | None = None
 
     # ------------------------------------------------------------ clocks and angle
 
@@ -126,8 +131,14 @@ class DiscNode:
         info = self.cfg.device_info()
         if self.cfg.sampling == "free":
             info.odr_hz = self.odr
-        info.scale = self.scale
+        info.scale = self.cfg.reported_lsb(self.range_g)  # what it reports, not its true scale
         info.range = self.range_g * G
+        if self.calibration is not None:
+            cal, range_g = self.calibration
+            nominal = info.scale
+            info = cal.applied_to(info)
+            if range_g != self.range_g:  # a later SET_RANGE: its nominal LSB replaces the calibrated scale
+                info.scale = nominal
         return info
 
     # ------------------------------------------------------------ physics
@@ -262,6 +273,7 @@ class DiscNode:
         self.k_next = self._samples_by(t)  # samples before the reset are gone with it
         self.next_info = self.next_status = t
         self.streaming = self.rig.autostart
+        self.calibration = None  # kept in RAM, as the host and QEMU firmware keep it
 
     def step_clock(self, seconds: float) -> None:
         """The MCU clock jumps (a faulty timer, a debugger halt): device time steps."""
@@ -299,6 +311,14 @@ class DiscNode:
             elif op == Opcode.RESET_COUNTERS:
                 self.samples_dropped = 0
                 self.frames_sent = 0
+            elif op == Opcode.SET_CALIBRATION:
+                if len(cmd.args) != CALIBRATION_SIZE:
+                    return AckResult.BAD_LENGTH
+                cal = Calibration.unpack(cmd.args)
+                if cal.problem() is not None:
+                    return AckResult.BAD_ARGUMENT  # taken whole or not at all
+                self.calibration = (cal, self.range_g)
+                extra.append(self.info())  # the new constants go out right after the ACK
             elif op in (Opcode.SET_ODR, Opcode.SET_RANGE, Opcode.SET_SPEED):
                 if len(cmd.args) != 4:
                     return AckResult.BAD_LENGTH

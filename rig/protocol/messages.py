@@ -6,10 +6,11 @@ messages; framing for each link lives beside it (`uart.py`).
 
 from __future__ import annotations
 
+import math
 import struct
 import zlib
 from collections import Counter
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from enum import IntEnum
 from typing import NamedTuple
 
@@ -57,6 +58,7 @@ class Opcode(IntEnum):
     SET_RANGE = 6
     SET_SPEED = 7
     RESET_COUNTERS = 8
+    SET_CALIBRATION = 9
 
 
 class AckResult(IntEnum):
@@ -318,6 +320,76 @@ class Command:
         if len(self.args) != 4:
             raise ProtocolError("malformed", f"{Opcode(self.opcode).name} takes one f32")
         return struct.unpack("<f", self.args)[0]
+
+    def calibration_arg(self) -> Calibration:
+        if len(self.args) != CALIBRATION_SIZE:
+            n = len(self.args)
+            raise ProtocolError("malformed", f"SET_CALIBRATION takes {CALIBRATION_SIZE} bytes (6 f32), not {n}")
+        return Calibration.unpack(self.args)
+
+
+def _f32(x: float) -> float:
+    return struct.unpack("<f", struct.pack("<f", x))[0]
+
+
+# SET_CALIBRATION's bounds, compared as f32 (SPEC 5.5.1): the f32 nearest pi, pi/2 and 0.1.
+CAL_PI, CAL_HALF_PI, CAL_MAX_DELAY_S = _f32(math.pi), _f32(math.pi / 2), _f32(0.1)
+
+
+@dataclass(frozen=True, slots=True)
+class Calibration:
+    """SET_CALIBRATION's arguments (SPEC 5.5.1): the DEVICE_INFO constants a bench calibration measures."""
+
+    radius_m: float
+    mount_angle_rad: float
+    tilt_rad: float
+    filter_delay_s: float
+    encoder_latency_s: float
+    scale: float
+
+    _S = struct.Struct("<6f")
+
+    def pack(self) -> bytes:
+        values = (self.radius_m, self.mount_angle_rad, self.tilt_rad, self.filter_delay_s, self.encoder_latency_s,
+                  self.scale)  # fmt: skip
+        with np.errstate(over="ignore"):  # beyond the f32 range: +-inf, as a C cast gives (and a node refuses)
+            return np.asarray(values, dtype=np.float64).astype("<f4").tobytes()
+
+    @classmethod
+    def unpack(cls, args: bytes) -> Calibration:
+        return cls(*cls._S.unpack(args))
+
+    def problem(self) -> str | None:
+        """Why a node refuses this calibration (result 2), naming the first bad field; None if it is valid.
+
+        The check is on the f32 values that go on the wire, as the node sees them."""
+        c = Calibration.unpack(self.pack())
+        checks = (
+            ("radius_m", 0.0 < c.radius_m <= 1.0, "(0, 1] m"),
+            ("mount_angle_rad", abs(c.mount_angle_rad) <= CAL_PI, "[-pi, pi] rad"),
+            ("tilt_rad", abs(c.tilt_rad) <= CAL_HALF_PI, "[-pi/2, pi/2] rad"),
+            ("filter_delay_s", 0.0 <= c.filter_delay_s <= CAL_MAX_DELAY_S, "[0, 0.1] s"),
+            ("encoder_latency_s", 0.0 <= c.encoder_latency_s <= CAL_MAX_DELAY_S, "[0, 0.1] s"),
+            ("scale", 0.0 < c.scale < math.inf, "finite and > 0"),
+        )  # NaN fails every comparison
+        for name, ok, valid in checks:
+            if not ok:
+                return f"{name} {getattr(self, name)!r} outside {valid}"
+        return None
+
+    @classmethod
+    def of(cls, info: DeviceInfo) -> Calibration:
+        return cls(info.radius_m, info.mount_angle_rad, info.tilt_rad, info.filter_delay_s,
+                   info.encoder_latency_s, info.scale)  # fmt: skip
+
+    def applied_to(self, info: DeviceInfo) -> DeviceInfo:
+        """The DEVICE_INFO a node reports once it took this calibration."""
+        return replace(info, radius_m=self.radius_m, mount_angle_rad=self.mount_angle_rad, tilt_rad=self.tilt_rad,
+                       filter_delay_s=self.filter_delay_s, encoder_latency_s=self.encoder_latency_s,
+                       scale=self.scale)  # fmt: skip
+
+
+CALIBRATION_SIZE = Calibration._S.size
 
 
 @dataclass(slots=True)

@@ -9,6 +9,7 @@
  */
 #include <stdbool.h>
 #include <stdint.h>
+#include <string.h>
 
 #include "rig_link.h"
 #include "rig_node.h"
@@ -35,6 +36,9 @@
 #define RCC_APB2ENR REG(RCC + 0x60u)
 #define RCC_CCIPR REG(RCC + 0x88u)
 #define FLASH_ACR REG(0x40022000u)
+#define FLASH_KEYR REG(0x40022000u + 0x08u)
+#define FLASH_SR REG(0x40022000u + 0x10u)
+#define FLASH_CR REG(0x40022000u + 0x14u)
 #define PWR_CR5 REG(0x40007000u + 0x80u)
 /* GPIO */
 #define GPIOA 0x48000000u
@@ -324,6 +328,74 @@ static void fdcan_init(void)
     FDCAN_CCCR &= ~1u;
 }
 
+/* ------------------------------------------------------------------ calibration store (flash) */
+
+/* The last 2 KB page of the 128 KB flash (page 63), kept out of the image by the linker script
+ * (region CALIB). RM0440 3.3.6-3.3.8: unlock with the two keys, erase the page (PER, PNB, STRT),
+ * program 64-bit double words (PG; two word writes, low then high), lock again. Code runs from
+ * this same single-bank flash, so the CPU stalls on fetches during the erase (~22 ms): the node
+ * calls the store only while not streaming (rig_hal.h). */
+extern const uint8_t _calib_start[];
+#define CAL_PAGE 63u
+#define FLASH_SR_BSY (1u << 16)
+#define FLASH_SR_ERRORS 0xC3FAu /* OPTVERR RDERR FASTERR MISERR PGSERR SIZERR PGAERR WRPERR PROGERR OPERR */
+#define FLASH_SR_EOP 1u
+#define FLASH_CR_PG 1u
+#define FLASH_CR_PER (1u << 1)
+#define FLASH_CR_STRT (1u << 16)
+#define FLASH_CR_LOCK (1u << 31)
+#define FLASH_ACR_DCEN (1u << 10)
+#define FLASH_ACR_DCRST (1u << 12)
+
+static bool flash_wait(void)
+{
+    while (FLASH_SR & FLASH_SR_BSY) {
+    }
+    uint32_t err = FLASH_SR & FLASH_SR_ERRORS;
+    FLASH_SR = err | FLASH_SR_EOP; /* write 1 to clear */
+    return err == 0u;
+}
+
+static bool cal_read(void *ctx, uint8_t *data, size_t n)
+{
+    (void)ctx;
+    if (n > 2048u) {
+        return false;
+    }
+    memcpy(data, _calib_start, n); /* erased flash reads 0xFF: no magic, ignored by the node */
+    return true;
+}
+
+static bool cal_write(void *ctx, const uint8_t *data, size_t n)
+{
+    (void)ctx;
+    if (n > 2048u || n % 8u != 0u) {
+        return false;
+    }
+    if (FLASH_CR & FLASH_CR_LOCK) {
+        FLASH_KEYR = 0x45670123u;
+        FLASH_KEYR = 0xCDEF89ABu;
+    }
+    (void)flash_wait(); /* clear what an earlier operation left */
+    FLASH_CR = FLASH_CR_PER | CAL_PAGE << 3;
+    FLASH_CR |= FLASH_CR_STRT;
+    bool ok = flash_wait();
+    FLASH_CR = FLASH_CR_PG;
+    for (size_t i = 0; ok && i < n; i += 8u) {
+        volatile uint32_t *dst = (volatile uint32_t *)(uintptr_t)(_calib_start + i);
+        dst[0] = rig_get_u32(data + i);
+        dst[1] = rig_get_u32(data + i + 4u);
+        ok = flash_wait();
+    }
+    FLASH_CR = FLASH_CR_LOCK;
+    /* the data cache may hold the page's old contents: reset it before reading back */
+    FLASH_ACR &= ~FLASH_ACR_DCEN;
+    FLASH_ACR |= FLASH_ACR_DCRST;
+    FLASH_ACR &= ~FLASH_ACR_DCRST;
+    FLASH_ACR |= FLASH_ACR_DCEN;
+    return ok && memcmp(_calib_start, data, n) == 0;
+}
+
 /* ------------------------------------------------------------------ main */
 
 int main(void)
@@ -362,6 +434,8 @@ int main(void)
         for (;;) {
         }
     }
+    rig_store_t store = {cal_read, cal_write, NULL};
+    (void)rig_node_set_store(&node, store); /* a calibration stored earlier replaces the built-in constants */
     if (sensors_ok) {
         drdy_irq(NULL, true);
     } /* else: no data-ready; STATUS keeps reporting, with no samples */

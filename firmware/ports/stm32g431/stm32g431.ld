@@ -3,10 +3,12 @@
  * stack) is checked after the link (cmake/size_check.cmake). */
 MEMORY
 {
-    FLASH (rx)  : ORIGIN = 0x08000000, LENGTH = 128K
+    FLASH (rx)  : ORIGIN = 0x08000000, LENGTH = 126K
+    CALIB (r)   : ORIGIN = 0x0801F800, LENGTH = 2K  /* page 63: the stored calibration (board.c) */
     RAM   (rwx) : ORIGIN = 0x20000000, LENGTH = 32K
 }
 _stack_size = 1K;
+_calib_start = ORIGIN(CALIB); /* no section: nothing of the image lands in the calibration page */
 ENTRY(Reset_Handler)
 SECTIONS
 {
