@@ -92,11 +92,16 @@ class CaptureReader:
             magic = fh.read(len(MAGIC))
             if magic[:6] != MAGIC[:6]:
                 raise CaptureError(f"{self.path}: not a rig capture (bad magic)")
+            if len(magic) < len(MAGIC):
+                raise CaptureError(f"{self.path}: truncated in its header ({len(magic)} bytes)")
             if magic != MAGIC:
                 raise CaptureError(
                     f"{self.path}: capture format {magic[6]}.{magic[7]}, this rig reads 0.1"
                 )
-            (n,) = struct.unpack("<I", fh.read(4))
+            size = fh.read(4)
+            if len(size) < 4:
+                raise CaptureError(f"{self.path}: truncated in its header ({len(magic) + len(size)} bytes)")
+            (n,) = struct.unpack("<I", size)
             try:
                 self.meta = json.loads(fh.read(n))
             except json.JSONDecodeError as e:

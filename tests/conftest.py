@@ -21,6 +21,7 @@ def pytest_terminal_summary(terminalreporter):
         return
     tr = terminalreporter
     tr.section("fault injection")
-    tr.write_line(f"{'fault':<36} {'injected':<38} {'counted':<58} recovery")
+    w = [max(len(r[i]) for r in [("fault", "injected", "counted"), *FAULT_ROWS]) for i in range(3)]
+    tr.write_line(f"{'fault':<{w[0]}}  {'injected':<{w[1]}}  {'counted':<{w[2]}}  recovery")
     for row in FAULT_ROWS:
-        tr.write_line(f"{row[0]:<36} {row[1]:<38} {row[2]:<58} {row[3]}")
+        tr.write_line(f"{row[0]:<{w[0]}}  {row[1]:<{w[1]}}  {row[2]:<{w[2]}}  {row[3]}")

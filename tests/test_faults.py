@@ -3,6 +3,8 @@ device. For each: nothing crashes or hangs, what was lost is counted exactly, th
 estimates over the damage are marked invalid, and accuracy returns afterwards. The
 suite prints a table (what was injected, what was counted, how long recovery took)."""
 
+import json
+
 import numpy as np
 import pytest
 
@@ -243,3 +245,236 @@ def test_a_capture_of_another_format_version_is_refused(tmp_path, capsys):
     p.write_bytes(b"RIGCAP\x00\x02" + b"\x02\x00\x00\x00{}")
     assert main(["replay", str(p)]) == 2
     assert "capture format 0.2, this rig reads 0.1" in capsys.readouterr().err
+
+
+# ---------------------------------------------------------------- on the link, live
+# Through python-can's own interfaces and a real pty, with the emulator in its thread
+# and the host's reader thread: what the emulator did is counted on its side, and the
+# host's counts are held against it.
+
+
+def _live(kind, odr=4000.0, seed=6, **session_kw):
+    from rig.emulator import links
+    from rig.host import Session
+
+    rig = EmulatedRig(default_rig(odr_hz=odr), Static(6.0, -4.0), seed=seed, record_truth=True)
+    el = links.start(kind, rig)
+    p = Pipeline()
+    session = Session(el.open_host_link(), p, t0=el.emulator.t0, status_line=False, **session_kw)
+    session.start_streaming()
+    return rig, el, p, session
+
+
+def _until(session, cond, timeout=10.0):
+    import time
+
+    end = time.monotonic() + timeout
+    while time.monotonic() < end and not cond():
+        session.poll()
+    return cond()
+
+
+def _live_recovery(rig, p, t_from, within):
+    """Seconds from t_from until the estimates are valid and stay valid; then accurate."""
+    e = p.estimates()
+    bad = np.flatnonzero((e.t >= t_from) & ~e.valid)
+    rec = float(e.t[bad[-1]] - t_from) if len(bad) else 0.0
+    assert rec < within, rec
+    assert _accuracy_after(rig, p, t_from + rec + 0.2) < 2e-3
+    return rec
+
+
+def _end(el, session, p):
+    session.close()
+    el.close()
+    p.finish()
+    assert el.error is None
+
+
+def test_can_bus_off_and_restart(fault_table):
+    """The controller reports error-passive, then bus-off: nothing is sent for 0.5 s
+    (every message emitted meanwhile is lost), then CAN_ERR_RESTARTED."""
+    rig, el, p, session = _live("virtual")
+    emu = el.emulator
+    session.run(2.0)
+    emu.error_passive()
+    assert _until(session, lambda: session.can_state == "passive")
+    t_off = session.now()
+    emu.bus_off(0.5)
+    assert _until(session, lambda: [e.detail for e in session.events if e.what == "can_state"][-1:] == ["active"])
+    t_back = session.now()
+    session.run(2.5)
+    line = session.line()
+    _end(el, session, p)
+    states = [e.detail for e in session.events if e.what == "can_state"]
+    assert states == ["passive", "bus-off", "active"]
+    ctl = session.summary()["can_controller"]
+    assert ctl["bus_off"] == 1 and ctl["error_passive"] == 1 and ctl["tx_errors"] == 128
+    assert ctl["by_class"]["bus_off"] == 1 and ctl["by_class"]["restarted"] == 1
+    assert "bus=ACTIVE errframes=3" in line
+    s = p.summary()
+    assert s["rejected_by_verdict"] == {"bus_error": 3}  # nothing else: whole messages were lost
+    lost = {int(n): v["samples_lost"] for n, v in s["nodes"].items()}
+    assert lost == emu.faults.bus_off_samples and sum(lost.values()) > 3 * 0.4 * 4000
+    assert s["messages_lost"] == emu.faults.bus_off_messages
+    e = p.estimates()
+    off = (e.t > t_off + 0.15) & (e.t < t_off + 0.45)
+    assert off.any() and not e.valid[off].any()  # no estimate claims the silence
+    rec = _live_recovery(rig, p, t_back, 2.0)
+    fault_table.append(("CAN bus-off 0.5 s + restart (virtual)", "passive, bus-off, restarted frames",
+                        f"states {'/'.join(states)}; {s['samples_lost']} samples lost = sent during bus-off",
+                        f"{rec:.2f} s after restart"))  # fmt: skip
+
+
+def test_can_error_passive_is_reported_and_costs_nothing(fault_table):
+    rig, el, p, session = _live("virtual")
+    session.run(1.5)
+    el.emulator.error_passive(tx_errors=130, rx_errors=140)
+    assert _until(session, lambda: session.can_state == "passive")
+    assert "bus=PASSIVE" in session.line()
+    el.emulator.error_active()
+    assert _until(session, lambda: session.can_state == "active")
+    session.run(1.5)
+    _end(el, session, p)
+    s = p.summary()
+    ctl = session.summary()["can_controller"]
+    assert ctl["error_passive"] == 1 and (ctl["tx_errors"], ctl["rx_errors"]) == (0, 0)
+    assert s["samples_lost"] == 0 and s["rejected_by_verdict"] == {"bus_error": 2}
+    fault_table.append(("CAN error-passive (virtual)", "CRTL tx/rx passive, then active",
+                        "states passive/active, 2 error frames, 0 lost", "none needed"))  # fmt: skip
+
+
+@pytest.mark.parametrize("kind", ["virtual", "socketcand"])
+def test_can_duplicated_and_reordered_frames_at_link_level(kind, fault_table):
+    """A duplicated frame costs nothing; two frames of one message swapped cost that message."""
+    odr = 1000.0 if kind == "socketcand" else 4000.0  # see test_can_bus_errors_are_counted_and_survived
+    rig, el, p, session = _live(kind, odr=odr)
+    emu = el.emulator
+    session.run(1.5)
+    emu.duplicate_frames(10)
+    emu.reorder_frames(5)
+    assert _until(session, lambda: emu.faults.duplicated == 10 and emu.faults.reordered == 5)
+    t_fault = session.now()
+    session.run(2.5)
+    _end(el, session, p)
+    s = p.summary()
+    v = s["rejected_by_verdict"]
+    assert v.get("duplicate") == 10 and v.get("toggle") == 5, v
+    assert set(v) <= {"duplicate", "toggle", "truncated"}, v
+    lost = {int(n): x["samples_lost"] for n, x in s["nodes"].items() if x["samples_lost"]}
+    assert lost == emu.faults.reordered_samples and s["messages_lost"] == 5
+    rec = _live_recovery(rig, p, t_fault, 2.0)
+    fault_table.append((f"CAN dup + reorder ({kind})", "10 frames duplicated, 5 msgs swapped",
+                        f"duplicate {v['duplicate']}, toggle {v['toggle']}, {s['samples_lost']} samples lost",
+                        f"{rec:.2f} s"))  # fmt: skip
+
+
+def test_receive_queue_overrun(tmp_path, fault_table):
+    """Processing stalls for 1.2 s over a real pty at full rate, the receive queue holds
+    16 KiB: the reader drops (never blocks), counts it, marks it in the capture; the
+    decoder resynchronises; what the sequence counters lose is exactly what was dropped."""
+    import time
+
+    from rig.capture import CaptureReader, CaptureWriter, Kind
+    from rig.emulator import links
+    from rig.host import Session, live_view
+    from rig.pipeline import replay_records
+
+    class Stalling(Pipeline):
+        stalled_at = None
+
+        def feed_uart(self, data, t_host, channel=0):
+            if self.stalled_at is None and t_host > 2.0:
+                self.stalled_at = t_host
+                time.sleep(1.2)  # the processing thread is stuck (a slow viewer, a GC pause, ...)
+            super().feed_uart(data, t_host, channel)
+
+    rig = EmulatedRig(default_rig(), Static(6.0, -4.0), seed=7, record_truth=True)
+    el = links.start("pty", rig)
+    p = Stalling()
+    path = tmp_path / "c.rigcap"
+    cap = CaptureWriter(path, {})
+    session = Session(el.open_host_link(), p, cap, t0=el.emulator.t0, status_line=False, rx_queue=16 << 10)
+    session.start_streaming()
+    session.run(5.0)
+    line = session.line()
+    _end(el, session, p)
+    cap.close()
+    q = session.summary()["rx_queue"]
+    assert q["overruns"] == 1 and q["dropped"]["0"] > 40_000  # most of 1.2 s at ~70 kB/s
+    assert "rxdrop=" in line
+    records = list(CaptureReader(path))
+    events = [r for r in records if r.kind == Kind.EVENT]
+    assert [json.loads(r.payload)["what"] for r in events] == ["rx_overrun", "rx_overrun_end"]
+    kept = list(live_view(records))
+    rx = [r for r in records if r.kind == Kind.UART_RX]
+    rx_kept = [r for r in kept if r.kind == Kind.UART_RX]
+    assert sum(len(r.payload) for r in rx) - sum(len(r.payload) for r in rx_kept) == q["dropped"]["0"]
+    # The live pipeline saw exactly the live view of the capture: replaying it reproduces live.
+    again = Pipeline()
+    replay_records(again, kept)
+    again.finish()
+    assert np.array_equal(again.estimates().f, p.estimates().f, equal_nan=True)
+    s, full = p.summary(), Pipeline()
+    replay_records(full, records)  # everything received: the capture lost nothing
+    full.finish()
+    whole = _arrived(b"".join(r.payload for r in rx))
+    seen = _arrived(b"".join(r.payload for r in rx_kept))
+    expect = sum(len_ for (node, first), len_ in _sample_counts(rx).items() if (node, first) in whole - seen)
+    assert s["samples_lost"] == full.summary()["samples_lost"] + expect > 0
+    assert full.summary()["samples_lost"] == 0
+    assert s["frames_rejected"] <= 4  # the hole's two edges, start and end of the run
+    rec = _live_recovery(rig, p, p.stalled_at + 1.2, 2.0)
+    fault_table.append(("receive-queue overrun (pty, 16 KiB)", "processing stalls 1.2 s",
+                        f"{q['dropped']['0']} bytes dropped, {s['samples_lost']} samples lost (= hole)",
+                        f"{rec:.2f} s after the stall"))  # fmt: skip
+
+
+def _sample_counts(rx_records):
+    return {(h.node, m.first_index): m.n for h, m in UartDecoder().feed(b"".join(r.payload for r in rx_records))
+            if isinstance(m, SampleBatch)}  # fmt: skip
+
+
+def test_one_of_three_serial_ports_vanishes(tmp_path, fault_table):
+    """`--serial A --serial B --serial C`: port B goes away for 1 s and comes back; A and C
+    lose nothing, B's gap is counted and shown, estimates are invalid over it."""
+    from rig.emulator.pty_link import PtyPerDiscEmulator
+    from rig.host import Session
+    from rig.transport.serial_link import MultiSerialLink
+
+    names = [str(tmp_path / f"ttyDISC{i}") for i in range(3)]
+    rig = EmulatedRig(default_rig(), Static(6.0, -4.0), seed=8, record_truth=True)
+    emu = PtyPerDiscEmulator(rig, links=names).start()
+    p = Pipeline()
+    session = Session(MultiSerialLink(names, reopen_period=0.25), p, t0=emu.t0, status_line=False)
+    session.start_streaming()
+    session.run(2.0)
+    emu.unplug(1)
+    t_gone = session.now()
+    assert _until(session, lambda: "PORT 1 DOWN" in session.line())
+    session.run(1.0)
+    emu.replug(1)
+    t_replug = session.now()
+    assert _until(session, lambda: session.port_gaps)
+    session.run(3.0)
+    line = session.line()
+    session.close()
+    emu.close()
+    p.finish()
+    assert emu.error is None
+    assert [(e.what, e.channel) for e in session.events] == [("port_lost", 1), ("port_back", 1)]
+    assert "gaps=1" in line and "DOWN" not in line
+    s = p.summary()["nodes"]
+    node_b = str(rig.nodes[1].cfg.node)
+    for n, x in s.items():
+        if n != node_b:
+            assert x["samples_lost"] == 0 and x["messages_lost"] == 0, (n, x)
+    gap = session.port_gaps[0][2] - session.port_gaps[0][1]
+    assert 4000 * (t_replug - t_gone - 0.1) < s[node_b]["samples_lost"] < 4000 * (gap + 0.5)
+    e = p.estimates()
+    during = (e.t > t_gone + 0.15) & (e.t < t_replug - 0.1)
+    assert during.any() and not e.valid[during].any()
+    rec = _live_recovery(rig, p, t_replug, 2.5)
+    fault_table.append(("1 of 3 serial ports vanishes 1 s", "pty of disc 2 closed, reopened",
+                        f"port gap {gap:.2f} s, {s[node_b]['samples_lost']} samples lost on it, 0 elsewhere",
+                        f"{rec:.2f} s after replug"))  # fmt: skip

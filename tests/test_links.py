@@ -38,7 +38,7 @@ def connected(request, tmp_path):
     cap = CaptureWriter(tmp_path / "c.rigcap", {"link": request.param})
     session = Session(link, pipeline, cap, t0=el.emulator.t0, status_line=False)
     yield request.param, el, session, pipeline, tmp_path / "c.rigcap"
-    link.close()
+    session.close()
     el.close()
     cap.close()
 
@@ -55,6 +55,7 @@ def test_streams_without_loss_and_estimates(connected):
     kind, el, session, pipeline, _ = connected
     session.start_streaming()
     session.run(4.0)
+    session.close()
     pipeline.finish()
     assert el.error is None
     s = pipeline.summary()
@@ -94,6 +95,7 @@ def test_replay_of_the_capture_equals_the_live_estimates(connected):
     kind, el, session, pipeline, path = connected
     session.start_streaming()
     session.run(3.0)
+    session.close()  # the reader stops; what it queued is processed
     session.capture.close()
     pipeline.finish()
     live = pipeline.estimates()

@@ -13,19 +13,42 @@ python-can's own code and nothing of ours on its side:
 Each runs the rig in real time (or on a given clock) in a thread. Like a CAN
 controller, none of them blocks: frames beyond a bounded queue are dropped
 and counted (`tx_dropped_frames`).
+
+Faults of the bus, injected on request and counted on this side so a test
+can hold the host's counts against them (`faults`): error frames in
+SocketCAN's encoding (virtual, socketcand; python-can's slcan interface has
+none), error-passive, a bus-off period (the controller sends nothing, every
+message emitted meanwhile is lost, then CAN_ERR_RESTARTED), duplicated and
+reordered frames; and the bus vanishing (socketcand's server closes, the
+SLCAN adapter is unplugged) and coming back.
 """
 
 from __future__ import annotations
 
+import math
 import os
 import select
 import socket
+import threading
 import time
 import tty
 
 import can
 
 from ..protocol.can import CanDecoder, segment
+from ..protocol.messages import MsgType
+from ..protocol.messages import decode as decode_message
+from ..transport.can_errors import (
+    CAN_ERR_BUSOFF,
+    CAN_ERR_CNT,
+    CAN_ERR_CRTL,
+    CAN_ERR_CRTL_ACTIVE,
+    CAN_ERR_CRTL_RX_PASSIVE,
+    CAN_ERR_CRTL_TX_PASSIVE,
+    CAN_ERR_FLAG,
+    CAN_ERR_RESTARTED,
+    error_frame,
+)
 from .rig import EmulatedRig
 from .runner import EmulatorThread
 
@@ -34,8 +57,22 @@ SLCAN_DLC = {n: i for i, n in enumerate((0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 
 SLCAN_LEN = {v: k for k, v in SLCAN_DLC.items()}
 
 
+class CanFaults:
+    """What the emulated bus did to the host, counted per fault."""
+
+    def __init__(self) -> None:
+        self.error_frames = 0
+        self.bus_off_messages = 0  # messages emitted while bus-off: never sent
+        self.bus_off_samples: dict[int, int] = {}  # node -> samples in them
+        self.duplicated = 0  # frames sent twice
+        self.reordered = 0  # messages with two frames swapped
+        self.reordered_samples: dict[int, int] = {}
+        self.vanished_messages = 0  # emitted while the bus was gone (server closed, adapter unplugged)
+
+
 class _CanEmulator(EmulatorThread):
-    """Runs the rig; subclasses move frames: `_send_frames` out, `_received_frames` in."""
+    """Runs the rig; subclasses move frames: `_send_frames` out, `_received_frames` in,
+    `_send_error_frames` for the controller's error reports."""
 
     def __init__(self, rig: EmulatedRig, fd: bool, clock=time.monotonic, t0: float | None = None):
         super().__init__(rig, clock, t0)
@@ -43,11 +80,89 @@ class _CanEmulator(EmulatorThread):
         self.rx = CanDecoder()
         self.tx_dropped_frames = 0
         self.frames_sent = 0
+        self.faults = CanFaults()
+        self._errors: list[tuple[int, bytes]] = []  # to go out before the next data
+        self._bus_off: tuple[float, float] | None = None  # (duration, end) once it began
+        self._duplicate = 0  # messages still to get a frame duplicated
+        self._reorder = 0
+        self._arm_lock = threading.Lock()
+
+    # ------------------------------------------------------------ faults (any thread)
+
+    def inject_error_frames(self, frames: list[tuple[int, bytes]]) -> None:
+        """Error frames `(classes, data)` in SocketCAN's encoding (see transport/can_errors.py)."""
+        with self._arm_lock:
+            self._errors.extend(frames)
+
+    def error_passive(self, tx_errors: int = 128, rx_errors: int = 0) -> None:
+        """The controller's error counters reached 128: error-passive (CAN_ERR_CRTL)."""
+        self.inject_error_frames([error_frame(CAN_ERR_CRTL | CAN_ERR_CNT, CAN_ERR_CRTL_TX_PASSIVE
+                                              | (CAN_ERR_CRTL_RX_PASSIVE if rx_errors >= 128 else 0),
+                                              tx_errors, rx_errors)])  # fmt: skip
+
+    def error_active(self) -> None:
+        """The counters fell back under 96: error-active again."""
+        self.inject_error_frames([error_frame(CAN_ERR_CRTL | CAN_ERR_CNT, CAN_ERR_CRTL_ACTIVE)])
+
+    def bus_off(self, duration: float) -> None:
+        """CAN_ERR_BUSOFF now; for `duration` s of rig time nothing is sent (every message
+        emitted is lost, counted); then CAN_ERR_RESTARTED and streaming goes on."""
+        with self._arm_lock:
+            self._errors.append(error_frame(CAN_ERR_BUSOFF, 0, 255, 0))
+            self._bus_off = (duration, math.nan)
+
+    def duplicate_frames(self, messages: int) -> None:
+        """The next `messages` multi-frame messages each have one frame sent twice (a
+        transmitter that missed the acknowledgement)."""
+        with self._arm_lock:
+            self._duplicate += messages
+
+    def reorder_frames(self, messages: int) -> None:
+        """The next `messages` SAMPLES messages each have their last two frames swapped
+        (a transmit path with several buffers): the message is lost, nothing else."""
+        with self._arm_lock:
+            self._reorder += messages
+
+    # ------------------------------------------------------------ running
+
+    def _message_frames(self, em, now: float) -> list[tuple[int, bytes]]:
+        """The frames one emitted message puts on the bus, after the faults armed."""
+        frames = segment(em.message, self.fd)
+        if self._bus_off is not None:
+            end = self._bus_off[1]
+            if em.t_emit < end:
+                self.faults.bus_off_messages += 1
+                _count_samples(self.faults.bus_off_samples, em)
+                return []
+            self._bus_off = None
+            self._errors.append(error_frame(CAN_ERR_RESTARTED))
+        if len(frames) > 2 and self._reorder and em.message[1] == MsgType.SAMPLES:
+            self._reorder -= 1
+            self.faults.reordered += 1
+            _count_samples(self.faults.reordered_samples, em)
+            frames[-2], frames[-1] = frames[-1], frames[-2]
+        elif len(frames) > 1 and self._duplicate:
+            self._duplicate -= 1
+            self.faults.duplicated += 1
+            frames.insert(1, frames[0])
+        return frames
 
     def _step(self) -> None:
         now = self.now()
         # Everything up to now first, then the host's frames (see PtyEmulator).
-        out = [f for em in self.rig.advance(now) for f in segment(em.message, self.fd)]
+        with self._arm_lock:
+            if self._bus_off is not None and math.isnan(self._bus_off[1]):
+                self._bus_off = (self._bus_off[0], now + self._bus_off[0])
+            out = [f for em in self.rig.advance(now) for f in self._message_frames(em, now)]
+            errors, self._errors = self._errors, []
+            if self._bus_off is not None and not math.isnan(self._bus_off[1]) and now >= self._bus_off[1]:
+                self._bus_off = None  # ended with no message emitted since: restart now
+                errors.append(error_frame(CAN_ERR_RESTARTED))
+        if errors:
+            # A restart's report goes before the frames emitted after it, a bus-off's
+            # before everything (its step emitted nothing that was sent).
+            self.faults.error_frames += len(errors)
+            self._send_error_frames(errors)
         if out:
             self._send_frames(out)
         frames = self._received_frames()
@@ -73,6 +188,15 @@ class _CanEmulator(EmulatorThread):
     def _send_frames(self, frames: list[tuple[int, bytes]]) -> None:
         raise NotImplementedError
 
+    def _send_error_frames(self, frames: list[tuple[int, bytes]]) -> None:
+        raise NotImplementedError(f"{type(self).__name__} cannot carry error frames")
+
+
+def _count_samples(into: dict[int, int], em) -> None:
+    if em.message[1] == MsgType.SAMPLES:
+        _, m = decode_message(em.message)
+        into[em.node] = into.get(em.node, 0) + m.n
+
 
 class VirtualCanEmulator(_CanEmulator):
     """On python-can's `virtual` bus `channel` (in this process)."""
@@ -94,6 +218,10 @@ class VirtualCanEmulator(_CanEmulator):
             self.bus.send(can.Message(arbitration_id=can_id, data=data, is_extended_id=True,
                                       is_fd=self.fd, bitrate_switch=self.fd))  # fmt: skip
             self.frames_sent += 1
+
+    def _send_error_frames(self, frames):
+        for classes, data in frames:  # as python-can's socketcan interface hands them over
+            self.bus.send(can.Message(arbitration_id=classes, data=data, is_error_frame=True, is_extended_id=False))
 
     def close(self) -> None:
         super().close()
@@ -136,15 +264,54 @@ class SlcanEmulator(_CanEmulator):
     channel is open, and puts the host's `T`/`D`/`B` frames on the bus.
     """
 
-    def __init__(self, rig: EmulatedRig, fd: bool = False, **kw):
+    def __init__(self, rig: EmulatedRig, fd: bool = False, link: str | None = None, **kw):
+        """`link`: also make this path a symlink to the pty, kept across unplug/replug (as
+        /dev/serial/by-id/ keeps a USB adapter's name)."""
         super().__init__(rig, fd, **kw)
+        self.link = link
+        self._io_lock = threading.Lock()
+        self._plug()
+
+    def _plug(self) -> None:
         self.master, self._slave = os.openpty()
         tty.setraw(self._slave)
         os.set_blocking(self.master, False)
         self.path = os.ttyname(self._slave)
-        self.open = False
+        if self.link is not None:
+            tmp = f"{self.link}.tmp"
+            if os.path.lexists(tmp):
+                os.unlink(tmp)
+            os.symlink(self.path, tmp)
+            os.replace(tmp, self.link)
+        self.open = False  # a freshly plugged adapter waits for its O command
+        self.plugged = True
         self._line = bytearray()
         self._out = _QueuedWriter()
+
+    def unplug(self) -> None:
+        """The adapter goes away: its pty closes under the host and its name goes (see
+        PtyEmulator.unplug); the bus runs on, unheard."""
+        with self._io_lock:
+            self.plugged = False
+            if self.link is not None and os.path.islink(self.link):
+                os.unlink(self.link)
+            for fd in (self.master, self._slave):
+                try:
+                    os.close(fd)
+                except OSError:
+                    pass
+
+    def replug(self) -> None:
+        with self._io_lock:
+            self._plug()
+
+    def _step(self) -> None:
+        with self._io_lock:
+            if self.plugged:
+                super()._step()
+                return
+            self.faults.vanished_messages += len(self.rig.advance(self.now()))
+        time.sleep(MAX_WAIT_S)
 
     def _wait_on(self) -> list:
         return [self.master]
@@ -225,11 +392,10 @@ class SlcanEmulator(_CanEmulator):
 
     def close(self) -> None:
         super().close()
-        for fd in (self.master, self._slave):
-            try:
-                os.close(fd)
-            except OSError:
-                pass
+        if self.plugged:
+            self.unplug()
+        if self.link is not None and os.path.islink(self.link):
+            os.unlink(self.link)
 
 
 class SocketcandEmulator(_CanEmulator):
@@ -242,16 +408,17 @@ class SocketcandEmulator(_CanEmulator):
     def __init__(self, rig: EmulatedRig, port: int = 0, bus_name: str = "can0", **kw):
         super().__init__(rig, False, **kw)
         self.bus_name = bus_name
-        self.server = socket.create_server(("127.0.0.1", port))
+        self.server: socket.socket | None = socket.create_server(("127.0.0.1", port))
         self.server.setblocking(False)
         self.port = self.server.getsockname()[1]
         self.client: socket.socket | None = None
         self.state = "idle"  # idle -> open -> raw
+        self._io_lock = threading.Lock()  # the server stopped or restarted from another thread
         self._in = bytearray()
         self._out = _QueuedWriter()
 
     def _wait_on(self) -> list:
-        return [self.server] + ([self.client] if self.client is not None else [])
+        return [s for s in (self.server, self.client) if s is not None]
 
     def _accept(self) -> None:
         try:
@@ -337,15 +504,47 @@ class SocketcandEmulator(_CanEmulator):
         self._flush()
 
     def inject_bus_errors(self, count: int) -> None:
-        """Faults: the bus reports errors (socketcand's `< error ... >`: python-can gives
-        the host an error frame for each)."""
+        """Faults: the bus reports errors (unspecified controller problems)."""
+        self.inject_error_frames([(CAN_ERR_CRTL, bytes(8))] * count)
+
+    def _send_error_frames(self, frames):
+        """socketcand's `< error ID stamp >` carries the classes (python-can keeps them in
+        arbitration_id) but no data bytes: the controller's details are lost on the way."""
+        if self.client is None or self.state != "raw":
+            return
         now = time.time()
         stamp = f"{int(now)}.{int((now % 1) * 1e6):06d}"
-        for _ in range(count):
-            self._out.push(f"< error 20000004 {stamp} >".encode())
+        for classes, _ in frames:
+            self._out.push(f"< error {CAN_ERR_FLAG | classes:08X} {stamp} >".encode())
+        self._flush()
+
+    def _step(self) -> None:
+        with self._io_lock:
+            if self.server is not None:
+                super()._step()
+                return
+            # The server is down: the bus runs on, nobody hears it.
+            self.faults.vanished_messages += len(self.rig.advance(self.now()))
+        time.sleep(MAX_WAIT_S)
+
+    def stop_server(self) -> None:
+        """socketcand goes away (killed, its host rebooted): the connection closes under the
+        client, nothing is sent until `restart_server`."""
+        with self._io_lock:
+            self._drop_client()
+            if self.server is not None:
+                self.server.close()
+            self.server = None
+
+    def restart_server(self) -> None:
+        """socketcand is back on the same port."""
+        with self._io_lock:
+            self.server = socket.create_server(("127.0.0.1", self.port))
+            self.server.setblocking(False)
 
     def close(self) -> None:
         super().close()
         self._drop_client()
-        self.server.close()
+        if self.server is not None:
+            self.server.close()
 

@@ -58,9 +58,13 @@ class PtyEmulator(EmulatorThread):
         self.plugged = True
 
     def unplug(self) -> None:
-        """The adapter goes away: the pty closes under the host; the nodes run on, unheard."""
+        """The adapter goes away: the pty closes under the host; the nodes run on, unheard.
+        Its name goes too (as udev removes /dev/serial/by-id/...: a host that reopens the
+        name must not get whatever pty takes the old number meanwhile)."""
         with self._lock:
             self.plugged = False
+            if self.link is not None and os.path.islink(self.link):
+                os.unlink(self.link)
             for fd in (self.master, self._slave):
                 try:
                     os.close(fd)
@@ -147,20 +151,57 @@ class PtyEmulator(EmulatorThread):
 
 class PtyPerDiscEmulator(EmulatorThread):
     """The rig with one UART per disc, each on its own pty (as three USB-serial
-    adapters, one per disc MCU). `paths` lists them in node order."""
+    adapters, one per disc MCU). `paths` lists them in node order.
 
-    def __init__(self, rig: EmulatedRig, clock=time.monotonic, t0: float | None = None):
+    `links`: also make these paths symlinks to the ptys, kept across
+    `unplug(i)` / `replug(i)` of one adapter while the others stream on.
+    """
+
+    def __init__(self, rig: EmulatedRig, clock=time.monotonic, t0: float | None = None,
+                 links: list[str] | None = None):  # fmt: skip
         super().__init__(rig, clock, t0)
-        self.ports = []
-        for _ in rig.nodes:
-            master, slave = os.openpty()
-            tty.setraw(slave)
-            os.set_blocking(master, False)
-            self.ports.append((master, slave, bytearray(), UartDecoder()))
-        self.paths = [os.ttyname(slave) for _, slave, _, _ in self.ports]
+        self.links = links
+        self._lock = threading.Lock()
+        self.ports: list = [None] * len(rig.nodes)
+        self.paths: list[str] = [""] * len(rig.nodes)
+        for i in range(len(rig.nodes)):
+            self._plug(i)
         self.node_ids = [n.cfg.node for n in rig.nodes]
         self.tx_dropped_bytes = 0
+        self.unplugged_bytes = [0] * len(rig.nodes)  # sent while the adapter was away: lost
         self._index = {n: i for i, n in enumerate(self.node_ids)}
+
+    def _plug(self, i: int) -> None:
+        master, slave = os.openpty()
+        tty.setraw(slave)
+        os.set_blocking(master, False)
+        self.ports[i] = (master, slave, bytearray(), UartDecoder())
+        self.paths[i] = os.ttyname(slave)
+        if self.links is not None:
+            tmp = f"{self.links[i]}.tmp"
+            if os.path.lexists(tmp):
+                os.unlink(tmp)
+            os.symlink(self.paths[i], tmp)
+            os.replace(tmp, self.links[i])
+
+    def unplug(self, i: int) -> None:
+        """Adapter `i` goes away: its pty closes under the host, its name goes (see
+        PtyEmulator.unplug); its node runs on, unheard."""
+        with self._lock:
+            port, self.ports[i] = self.ports[i], None
+            if self.links is not None and os.path.islink(self.links[i]):
+                os.unlink(self.links[i])
+            if port is not None:
+                for fd in port[:2]:
+                    try:
+                        os.close(fd)
+                    except OSError:
+                        pass
+
+    def replug(self, i: int) -> None:
+        with self._lock:
+            self._plug(i)
+            os.write(self.ports[i][0], b"\x00")
 
     def start(self) -> PtyPerDiscEmulator:
         for master, *_ in self.ports:
@@ -168,34 +209,48 @@ class PtyPerDiscEmulator(EmulatorThread):
         return super().start()
 
     def _step(self) -> None:
-        now = self.now()
-        for em in self.rig.advance(now):
-            q = self.ports[self._index[em.node]][2]
-            if len(q) + len(em.message) > TX_QUEUE_BYTES:
-                self.tx_dropped_bytes += len(em.message)
-            else:
-                q += frame(em.message)
-        for i, (master, _, q, dec) in enumerate(self.ports):
-            if q:
+        with self._lock:
+            now = self.now()
+            for em in self.rig.advance(now):
+                i = self._index[em.node]
+                if self.ports[i] is None:
+                    self.unplugged_bytes[i] += len(em.message)
+                    continue
+                q = self.ports[i][2]
+                if len(q) + len(em.message) > TX_QUEUE_BYTES:
+                    self.tx_dropped_bytes += len(em.message)
+                else:
+                    q += frame(em.message)
+            for i, port in enumerate(self.ports):
+                if port is None:
+                    continue
+                master, _, q, dec = port
+                if q:
+                    try:
+                        n = os.write(master, q)
+                    except (BlockingIOError, OSError):
+                        n = 0
+                    del q[:n]
                 try:
-                    n = os.write(master, q)
+                    data = os.read(master, 4096)
                 except (BlockingIOError, OSError):
-                    n = 0
-                del q[:n]
+                    data = b""
+                for header, msg in dec.feed(data, now) if data else []:
+                    self.rig.receive(now, header, msg, only=self.node_ids[i])
+            fds = [p[0] for p in self.ports if p is not None]
+            wait = min(max(self.rig.next_event_time() - self.now(), 0.0), MAX_WAIT_S)
+        if fds:
             try:
-                data = os.read(master, 4096)
-            except (BlockingIOError, OSError):
-                data = b""
-            for header, msg in dec.feed(data, now) if data else []:
-                self.rig.receive(now, header, msg, only=self.node_ids[i])
-        wait = min(max(self.rig.next_event_time() - self.now(), 0.0), MAX_WAIT_S)
-        select.select([m for m, *_ in self.ports], [], [], wait)
+                select.select(fds, [], [], wait)
+            except (OSError, ValueError):  # unplugged meanwhile
+                pass
+        else:
+            time.sleep(wait)
 
     def close(self) -> None:
         self.stop()
-        for master, slave, _, _ in self.ports:
-            for fd in (master, slave):
-                try:
-                    os.close(fd)
-                except OSError:
-                    pass
+        for i in range(len(self.ports)):
+            self.unplug(i)
+        for path in self.links or []:
+            if os.path.islink(path):
+                os.unlink(path)

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import select
+import threading
+import time
 
 import serial
 
@@ -56,12 +58,22 @@ class SerialLink:
 class MultiSerialLink:
     """Several serial ports as one link: one port per disc. Reads return
     `[(channel, bytes), ...]`; a message to the nodes goes out on every port
-    (each node takes what is addressed to it)."""
+    that is up (each node takes what is addressed to it).
+
+    A port that fails is closed and reopened by name every `reopen_period` s
+    while the others stream on (so `read` never fails); `take_events` says when
+    a port went and came back. A send fails only when every port is down.
+    """
 
     kind = "uart"
 
-    def __init__(self, ports: list[str], baud: int = 3_000_000):
-        self.links: list[SerialLink] = []
+    def __init__(self, ports: list[str], baud: int = 3_000_000, reopen_period: float = 0.5,
+                 clock=time.monotonic):  # fmt: skip
+        self.names = list(ports)
+        self.baud = baud
+        self.reopen_period = reopen_period
+        self.clock = clock
+        self.links: list[SerialLink | None] = []
         try:
             for p in ports:
                 self.links.append(SerialLink(p, baud))
@@ -69,29 +81,88 @@ class MultiSerialLink:
             self.close()
             raise
         self.port_name = ", ".join(ports)
+        self._next_reopen = [0.0] * len(ports)
+        self._events: list[tuple[int, str, str]] = []
+        self._lock = threading.Lock()
+
+    def take_events(self) -> list[tuple[int, str, str]]:
+        """(channel, "port_lost" | "port_back", detail) since the last call."""
+        with self._lock:
+            out, self._events = self._events, []
+        return out
+
+    @property
+    def ports_down(self) -> list[int]:
+        return [ch for ch, lk in enumerate(self.links) if lk is None]
+
+    def _drop(self, ch: int, e: Exception, link: SerialLink) -> None:
+        with self._lock:  # the reader and a sender may both see the port fail: one event
+            if self.links[ch] is not link:
+                return
+            self.links[ch] = None
+            self._next_reopen[ch] = self.clock() + self.reopen_period
+            self._events.append((ch, "port_lost", f"serial port {self.names[ch]!r} failed: {e}"))
+        if link is not None:
+            try:
+                link.close()
+            except (serial.SerialException, OSError):
+                pass
+
+    def _reopen(self) -> None:
+        now = self.clock()
+        for ch, link in enumerate(self.links):
+            if link is None and now >= self._next_reopen[ch]:
+                self._next_reopen[ch] = now + self.reopen_period
+                try:
+                    link = SerialLink(self.names[ch], self.baud)
+                except SerialLinkError:
+                    continue
+                with self._lock:
+                    self.links[ch] = link
+                    self._events.append((ch, "port_back", self.names[ch]))
 
     def read(self) -> list[tuple[int, bytes]]:
+        self._reopen()
         out = []
-        try:
-            for ch, link in enumerate(self.links):
+        up = [(ch, lk) for ch, lk in enumerate(self.links) if lk is not None]
+        if not up:
+            time.sleep(READ_TIMEOUT_S)
+            return out
+        for ch, link in up:
+            try:
                 n = link.port.in_waiting
                 if n:
                     out.append((ch, link.port.read(min(n, 1 << 16))))
-            if not out:
-                ready, _, _ = select.select([lk.port.fileno() for lk in self.links], [], [], READ_TIMEOUT_S)
-                for ch, link in enumerate(self.links):
+            except (serial.SerialException, OSError, ValueError) as e:
+                self._drop(ch, e, link)
+        if not out:
+            up = [(ch, lk) for ch, lk in up if self.links[ch] is not None]
+            try:
+                ready, _, _ = select.select([lk.port.fileno() for _, lk in up], [], [], READ_TIMEOUT_S)
+            except (OSError, ValueError):  # a port closed under us: the reads below say which
+                ready = [lk.port.fileno() for _, lk in up]
+            for ch, link in up:
+                try:
                     if link.port.fileno() in ready:
                         data = link.port.read(max(1, link.port.in_waiting))
                         if data:
                             out.append((ch, data))
-        except (serial.SerialException, OSError, ValueError) as e:
-            raise SerialLinkError(f"serial ports {self.port_name!r} failed: {e}") from e
+                except (serial.SerialException, OSError, ValueError) as e:
+                    self._drop(ch, e, link)
         return out
 
     def send_message(self, message: bytes) -> None:
-        for link in self.links:
-            link.send_message(message)
+        for ch, link in enumerate(self.links):
+            if link is None:
+                continue
+            try:
+                link.send_message(message)
+            except SerialLinkError as e:
+                self._drop(ch, e, link)
+        if all(lk is None for lk in self.links):
+            raise SerialLinkError(f"serial ports {self.port_name!r}: every port is down")
 
     def close(self) -> None:
         for link in self.links:
-            link.close()
+            if link is not None:
+                link.close()
