@@ -20,6 +20,7 @@ from .emulator.config import (
     DriftConfig,
     EncoderConfig,
     MotorConfig,
+    ReportedConfig,
     RigConfig,
     SensorConfig,
 )
@@ -28,9 +29,10 @@ AXIS_NAMES = {"X": 0, "Y": 1, "Z": 2}
 DISC_KEYS = {
     "node", "axis", "rate", "phase0", "radius_m", "centre_m", "mount_angle_rad", "tilt_rad",
     "odr_hz", "odr_ppm", "sampling", "samples_per_rev", "clock_ppm", "clock_offset_s",
-    "clock_jitter_s", "timestamp_hz", "batch_size", "serial", "sensor", "encoder", "motor",
+    "clock_jitter_s", "timestamp_hz", "batch_size", "serial", "sensor", "encoder", "motor", "reported",
 }  # fmt: skip
-RIG_KEYS = {"name", "baud", "status_period_s", "info_period_s", "autostart"}
+RIG_KEYS = {"name", "baud", "status_period_s", "info_period_s", "autostart", "calibration"}
+SUB_TABLES = ("sensor", "encoder", "motor", "reported")
 
 
 class ConfigError(ValueError):
@@ -81,8 +83,11 @@ def _build(cls, where: str, table: dict, base: Any | None = None):
 
 def _disc(where: str, table: dict, defaults: dict, index: int) -> DiscConfig:
     merged = {**defaults, **table}
-    for sub in ("sensor", "encoder", "motor"):  # sub-tables merge key by key
+    for sub in SUB_TABLES:  # sub-tables merge key by key
         if sub in defaults or sub in table:
+            for src in (defaults, table):
+                if sub in src and not isinstance(src[sub], dict):
+                    raise ConfigError(f"{where}.{sub}: expected a table")
             merged[sub] = {**defaults.get(sub, {}), **table.get(sub, {})}
     _check_keys(where, merged, DISC_KEYS)
     axis = merged.pop("axis", "XYZ"[DISC_AXES[index % 3]])
@@ -96,6 +101,7 @@ def _disc(where: str, table: dict, defaults: dict, index: int) -> DiscConfig:
         "sensor": _build(SensorConfig, f"{where}.sensor", merged.pop("sensor", {})),
         "encoder": _build(EncoderConfig, f"{where}.encoder", merged.pop("encoder", {})),
         "motor": _build(MotorConfig, f"{where}.motor", merged.pop("motor", {})),
+        "reported": _build(ReportedConfig, f"{where}.reported", merged.pop("reported", {})),
     }
     centre = merged.pop("centre_m", None)
     if centre is not None:
@@ -164,8 +170,11 @@ def load_rig(path: str | Path) -> RigConfig:
     _check_keys(str(path), doc, {"rig", "defaults", "disc", "link"})
     rig_table = doc.get("rig", {})
     _check_keys(f"{path}: [rig]", rig_table, RIG_KEYS)
-    want = {"name": str, "baud": int, "status_period_s": float, "info_period_s": float, "autostart": bool}
+    want = {"name": str, "baud": int, "status_period_s": float, "info_period_s": float, "autostart": bool,
+            "calibration": str}  # fmt: skip
     rig_values = {k: _typed(f"{path}: [rig]", k, v, want[k]) for k, v in rig_table.items()}
+    if "calibration" in rig_values:  # a path relative to this file; read (strictly) by the host when used
+        rig_values["calibration"] = str((path.parent / rig_values["calibration"]).resolve())
     defaults = doc.get("defaults", {})
     discs = doc.get("disc", [])
     if not isinstance(discs, list) or len(discs) != 3:

@@ -9,6 +9,7 @@ from __future__ import annotations
 import math
 from collections import Counter
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -45,6 +46,7 @@ class Pipeline:
     hold_s: float = 0.02
     decoder: UartDecoder = field(default_factory=UartDecoder)
     tracker: NodeTracker = field(default_factory=NodeTracker)
+    calibration: Any = None  # a rig.calibration CalibrationFile: replaces the nodes' DEVICE_INFO constants
 
     def __post_init__(self) -> None:
         # One framing decoder per serial port (channel): one port per disc, or one shared.
@@ -109,6 +111,8 @@ class Pipeline:
         for ns in self.tracker.ingest(received, t_host):
             info = self.tracker.nodes[ns.node].info
             assert info is not None
+            if self.calibration is not None:  # bench calibration (rig calibrate): measured constants
+                info, ns = self.calibration.apply_samples(info, ns)
             self.estimator.add(ns, info)
             if self.rerun is not None:
                 self.rerun.samples(info.axis_name, ns)

@@ -21,12 +21,14 @@ from .estimator.online import AXIS_NAMES, Estimates, OnlineEstimator, _Attitude,
 from .evaluate import triad_estimate, truth_at
 
 
-def replay(capture: str | Path, estimator: OnlineEstimator | None = None) -> tuple[Estimates, dict]:
-    """Estimates of a capture, through the same pipeline as `rig replay`; plus node -> disc axis."""
+def replay(capture: str | Path, estimator: OnlineEstimator | None = None,
+           calibration=None) -> tuple[Estimates, dict]:  # fmt: skip
+    """Estimates of a capture, through the same pipeline as `rig replay`; plus node -> disc axis.
+    `calibration`: a rig.calibration CalibrationFile applied to the nodes' DEVICE_INFO."""
     from .capture import CaptureReader
     from .pipeline import Pipeline, replay_records
 
-    pipeline = Pipeline(estimator=estimator or OnlineEstimator())
+    pipeline = Pipeline(estimator=estimator or OnlineEstimator(), calibration=calibration)
     replay_records(pipeline, list(CaptureReader(capture)))
     pipeline.finish()
     axes = {buf.info.node: axis for axis, buf in pipeline.estimator.discs.items()}
@@ -273,9 +275,9 @@ def plots(est: Estimates, truth: TruthTable, axes_of_node: dict, out_dir: str | 
 
 
 def report(capture: str | Path, truth_csv: str | Path, plots_dir: str | Path | None = None,
-           estimator: OnlineEstimator | None = None) -> tuple[dict, str]:  # fmt: skip
+           estimator: OnlineEstimator | None = None, calibration=None) -> tuple[dict, str]:  # fmt: skip
     est_obj = estimator or OnlineEstimator()
-    est, axes = replay(capture, est_obj)
+    est, axes = replay(capture, est_obj, calibration)
     truth = TruthTable.read_csv(truth_csv)
     if len(est) == 0 or len(truth.t) < 2:
         raise ValueError("no estimates: too little data in the capture")

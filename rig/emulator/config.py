@@ -92,6 +92,25 @@ class MotorConfig:
 
 
 @dataclass
+class ReportedConfig:
+    """What the node reports in DEVICE_INFO when it differs from what was built.
+
+    A built prototype differs from its drawing: the physics uses the disc's true
+    constants, the node reports these (the drawing's, or an old calibration's).
+    Each field left None reports the truth. `scale_error` is the relative error
+    of the reported LSB against the part's datasheet LSB (0: the datasheet LSB,
+    which is what an uncalibrated node reports whatever its true scale error).
+    """
+
+    radius_m: float | None = None
+    mount_angle_rad: float | None = None
+    tilt_rad: float | None = None
+    filter_delay_s: float | None = None
+    encoder_latency_s: float | None = None
+    scale_error: float = 0.0
+
+
+@dataclass
 class DiscConfig:
     node: int
     disc_axis: int  # 0 X, 1 Y, 2 Z
@@ -114,6 +133,7 @@ class DiscConfig:
     timestamp_hz: int = 1_000_000
     batch_size: int = 32
     serial: int = 0
+    reported: ReportedConfig = field(default_factory=ReportedConfig)  # DEVICE_INFO's constants, if not the truth
 
     def __post_init__(self) -> None:
         if self.sampling not in ("free", "encoder"):
@@ -122,9 +142,21 @@ class DiscConfig:
             raise ValueError(f"batch_size {self.batch_size}: 1..200 (protocol limit)")
         if self.disc_axis not in (0, 1, 2):
             raise ValueError(f"disc axis {self.disc_axis}: 0 (X), 1 (Y) or 2 (Z)")
+        for name in ("radius_m", "odr_hz", "timestamp_hz", "samples_per_rev"):  # physical: > 0
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} {getattr(self, name)}: must be > 0")
+
+    def reported_lsb(self, range_g: float | None = None) -> float:
+        """The LSB the node reports at a range: the datasheet's, times the reported scale error."""
+        return self.sensor.lsb(range_g) * (1.0 + self.reported.scale_error)
 
     def device_info(self) -> DeviceInfo:
-        """What the node reports: its calibrated (here: true) constants."""
+        """What the node reports: its `reported` constants, by default the true ones."""
+        rep = self.reported
+
+        def told(value: float | None, truth: float) -> float:
+            return truth if value is None else value
+
         return DeviceInfo(
             node=self.node,
             sensor_part=self.sensor.part_code,
@@ -133,13 +165,13 @@ class DiscConfig:
             batch_size=self.batch_size,
             timestamp_hz=self.timestamp_hz,
             odr_hz=self.odr_hz if self.sampling == "free" else self.rate * self.samples_per_rev / (2 * math.pi),
-            scale=self.sensor.lsb(),
+            scale=self.reported_lsb(),
             range=self.sensor.range_g * G,
-            radius_m=self.radius_m,
-            mount_angle_rad=self.mount_angle_rad,
-            tilt_rad=self.tilt_rad,
-            filter_delay_s=self.sensor.filter_delay_s,
-            encoder_latency_s=self.encoder.latency_s,
+            radius_m=told(rep.radius_m, self.radius_m),
+            mount_angle_rad=told(rep.mount_angle_rad, self.mount_angle_rad),
+            tilt_rad=told(rep.tilt_rad, self.tilt_rad),
+            filter_delay_s=told(rep.filter_delay_s, self.sensor.filter_delay_s),
+            encoder_latency_s=told(rep.encoder_latency_s, self.encoder.latency_s),
             noise_density=self.sensor.noise_density,
             serial=self.serial or 0x5249_4700 + self.node,
         )
@@ -153,6 +185,7 @@ class RigConfig:
     status_period_s: float = 1.0
     info_period_s: float = 5.0
     autostart: bool = True  # stream from power-up, as the firmware does by default
+    calibration: str | None = None  # host side: the calibration file (`rig calibrate`) the estimator applies
 
 
 # The paper's Table 1 (seed-method.md): bias, drift slope, noise std for a1, a2, a3.

@@ -224,3 +224,45 @@ SCENARIOS["paper-static"] = Scenario(_paper_static, "at rest (static:ROLL,PITCH[
                                      "paper's rig: Table 1 sensors, 100 rad/s, four samples a turn", paper_rig)
 SCENARIOS["paper-ratetable"] = Scenario(_ratetable, "rate table (ratetable arguments) with the paper's rig",
                                         paper_rig)
+
+
+# ------------------------------------------------------------------ bench calibration (rig calibrate)
+
+# The six-position test: each body axis up, then down (specific force +g, -g along it), as
+# (roll, pitch) in degrees. Consecutive entries differ by one 90 or 180 degree turn about X or Y.
+SIX_POSITIONS = ((0.0, 0.0), (180.0, 0.0), (90.0, 0.0), (-90.0, 0.0), (0.0, -90.0), (0.0, 90.0))
+# Gravity along the body diagonal (1, 1, 1) / sqrt(3): every disc sees 0.82 g in its plane.
+DIAGONAL = (45.0, -35.26438968)
+
+
+class Positions(EulerMotion):
+    """At rest at each orientation (roll, pitch in degrees) for `hold` s, turned smoothly
+    from one to the next in `move` s: the static positions of a bench calibration."""
+
+    def __init__(self, positions=SIX_POSITIONS, hold: float = 2.0, move: float = 1.0):
+        self.pos = np.radians(np.asarray(positions, dtype=np.float64))
+        self.hold, self.move = hold, move
+        self.duration = len(self.pos) * hold + (len(self.pos) - 1) * move
+
+    def angles(self, t):
+        t = np.asarray(t, dtype=np.float64)
+        roll, pitch = np.full(len(t), self.pos[0, 0]), np.full(len(t), self.pos[0, 1])
+        for i in range(1, len(self.pos)):
+            t0 = i * self.hold + (i - 1) * self.move
+            step = self.pos[i] - self.pos[i - 1]
+            roll += _ramp_angle(t, t0, self.move, step[0])
+            pitch += _ramp_angle(t, t0, self.move, step[1])
+        return roll, pitch, np.zeros(len(t))
+
+
+def _six_position(arg: str) -> Motion:
+    v = _floats(arg, "six-position:HOLD[,MOVE]", 0, 2)
+    if any(x <= 0 for x in v):
+        raise ValueError("six-position:HOLD[,MOVE] takes durations > 0 (s)")
+    return Positions(SIX_POSITIONS, *v)
+
+
+SCENARIOS["six-position"] = Scenario(_six_position, "bench calibration: at rest with each body axis up, then "
+                                     "down; six-position:HOLD[,MOVE] (s, default 2,1)")
+SCENARIOS["diagonal"] = Scenario(lambda _: Static(*DIAGONAL), "at rest with gravity along the body diagonal "
+                                 "(every disc sees it in its plane): where `rig calibrate` sweeps the disc speed")

@@ -1,0 +1,234 @@
+"""The calibration file (TOML): per node, values with 1-sigma uncertainties, and provenance.
+
+Written by `rig calibrate`, read back strictly (unknown or missing keys and
+wrong types are errors naming the key and the file). The host applies it by
+replacing the node's DEVICE_INFO constants (`CalibrationFile.apply`), so the
+estimator uses the measured values exactly where it used the reported ones.
+
+    format = 1
+    [provenance]
+    created = "2025-01-01T12:00:00Z"      # UTC
+    rig_version = "0.1.0"
+    rig_serials = [1380534017, ...]       # DEVICE_INFO serials of the nodes calibrated
+    g_local = 9.80665                     # m/s^2, the |g| the static positions were scaled to
+    [[provenance.capture]]
+    procedure = "static"                  # or "sweep"
+    path = "static.rigcap"
+    sha256 = "..."
+    [[node]]
+    node = 1
+    serial = 1380534017
+    axis = "Z"
+    radius_m = 0.005125                   # each measured value has KEY_sigma beside it
+    radius_m_sigma = 2e-7
+    ...
+"""
+
+from __future__ import annotations
+
+import math
+import tomllib
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+from ..protocol.messages import DeviceInfo
+
+FORMAT = 1
+# Measured, with an uncertainty; delay_s is encoder_latency_s - filter_delay_s (the separable part).
+MEASURED = ("radius_m", "mount_angle_rad", "tilt_rad", "delay_s", "scale_factor", "scale", "bias")
+# Not measured alone (see procedures.py): the split of delay_s the host applies.
+DERIVED = ("filter_delay_s", "encoder_latency_s", "range")
+NODE_KEYS = {"node", "serial", "axis", "diagnostics", *MEASURED, *(f"{k}_sigma" for k in MEASURED), *DERIVED}
+PROVENANCE_KEYS = {"created", "rig_version", "rig_serials", "g_local", "capture"}
+CAPTURE_KEYS = {"procedure", "path", "sha256"}
+UNITS = {"radius_m": "m", "mount_angle_rad": "rad", "tilt_rad": "rad", "delay_s": "s", "scale_factor": "",
+         "scale": "m/s^2 per LSB", "bias": "m/s^2"}  # fmt: skip
+
+
+class CalibrationFileError(ValueError):
+    pass
+
+
+@dataclass
+class NodeCalibration:
+    node: int
+    serial: int
+    axis: str
+    value: dict[str, float]  # MEASURED and DERIVED keys
+    sigma: dict[str, float]  # MEASURED keys
+    diagnostics: dict[str, float] = field(default_factory=dict)
+
+    def applied_to(self, info: DeviceInfo) -> DeviceInfo:
+        """DEVICE_INFO with the measured constants. `scale` is the LSB at the range it was
+        measured at; at another range the same relative correction is assumed (the LSB
+        of these parts is proportional to the range)."""
+        v = self.value
+        return replace(info, radius_m=v["radius_m"], mount_angle_rad=v["mount_angle_rad"], tilt_rad=v["tilt_rad"],
+                       filter_delay_s=v["filter_delay_s"], encoder_latency_s=v["encoder_latency_s"],
+                       scale=v["scale"] * info.range / v["range"])  # fmt: skip
+
+
+@dataclass
+class CalibrationFile:
+    nodes: dict[int, NodeCalibration]
+    provenance: dict[str, Any]
+    path: Path | None = None
+    mismatched: dict[int, str] = field(default_factory=dict)  # node -> why it was not applied
+    _cache: dict[int, tuple[DeviceInfo, DeviceInfo, float]] = field(default_factory=dict, repr=False)
+
+    def apply(self, info: DeviceInfo) -> tuple[DeviceInfo, float]:
+        """(calibrated DEVICE_INFO, factor for accelerations already scaled with info.scale).
+
+        A node not in the file, or whose serial differs from the calibrated one (another
+        disc on that node id), keeps what it reports; the latter is noted in `mismatched`."""
+        hit = self._cache.get(info.node)
+        if hit is not None and hit[0] is info:
+            return hit[1], hit[2]
+        cal = self.nodes.get(info.node)
+        out, factor = info, 1.0
+        if cal is not None and cal.serial != info.serial:
+            self.mismatched[info.node] = f"serial {info.serial:#x}, calibrated {cal.serial:#x}"
+        elif cal is not None:
+            out = cal.applied_to(info)
+            factor = out.scale / info.scale
+        self._cache[info.node] = (info, out, factor)
+        return out, factor
+
+    def apply_samples(self, info: DeviceInfo, ns):
+        """The pipeline's hook: calibrated info, and the node's samples rescaled in place."""
+        out, factor = self.apply(info)
+        if factor != 1.0:
+            ns.accel *= factor
+        return out, ns
+
+    # ------------------------------------------------------------ writing
+
+    def dumps(self) -> str:
+        lines = ["# rig calibration: written by `rig calibrate`; values with 1-sigma uncertainties (KEY_sigma).",
+                 "# delay_s = encoder_latency_s - filter_delay_s is what the phase measures; filter_delay_s is the",
+                 "# reported one (not separable), encoder_latency_s the rest. bias is informational: it changes at",
+                 "# every power-up and the estimator calibrates it at rest.", f"format = {FORMAT}", "",
+                 "[provenance]"]  # fmt: skip
+        p = self.provenance
+        for key in ("created", "rig_version", "rig_serials", "g_local"):
+            lines.append(f"{key} = {_toml(p[key])}")
+        for c in p.get("capture", []):
+            lines += ["", "[[provenance.capture]]"] + [f"{k} = {_toml(c[k])}" for k in ("procedure", "path", "sha256")]
+        for n in sorted(self.nodes.values(), key=lambda n: n.node):
+            lines += ["", "[[node]]", f"node = {n.node}", f"serial = {n.serial}", f"axis = {_toml(n.axis)}"]
+            for k in MEASURED:
+                unit = f"  # {UNITS[k]}" if UNITS[k] else ""
+                lines += [f"{k} = {_toml(n.value[k])}{unit}", f"{k}_sigma = {_toml(n.sigma[k])}"]
+            fd, lat, rng = (_toml(n.value[k]) for k in ("filter_delay_s", "encoder_latency_s", "range"))
+            lines += [
+                f"filter_delay_s = {fd}  # the reported one, unless delay_s needs more",
+                f"encoder_latency_s = {lat}  # = delay_s + filter_delay_s (>= 0)",
+                f"range = {rng}  # m/s^2: the full scale `scale` was measured at",
+            ]
+            if n.diagnostics:
+                lines += ["", "[node.diagnostics]"] + [f"{k} = {_toml(v)}" for k, v in sorted(n.diagnostics.items())]
+        return "\n".join(lines) + "\n"
+
+    def write(self, path: str | Path) -> None:
+        Path(path).write_text(self.dumps())
+
+
+def _toml(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int):
+        return str(v)
+    if isinstance(v, float):
+        if not math.isfinite(v):
+            raise CalibrationFileError(f"cannot write a non-finite value {v!r}")
+        return repr(v)
+    if isinstance(v, str):
+        return '"' + v.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(v, list):
+        return "[" + ", ".join(_toml(x) for x in v) + "]"
+    raise TypeError(f"no TOML form for {type(v).__name__}")
+
+
+# ------------------------------------------------------------ reading
+
+
+def _want(where: str, table: dict, key: str, kind: type) -> Any:
+    if key not in table:
+        raise CalibrationFileError(f"{where}: missing key {key!r}")
+    v = table[key]
+    if kind is float:
+        if isinstance(v, int) and not isinstance(v, bool):
+            v = float(v)
+        if not (isinstance(v, float) and math.isfinite(v)):
+            raise CalibrationFileError(f"{where}.{key}: expected a finite number, got {v!r}")
+    elif kind is int and (not isinstance(v, int) or isinstance(v, bool)):
+        raise CalibrationFileError(f"{where}.{key}: expected an integer, got {v!r}")
+    elif kind is str and not isinstance(v, str):
+        raise CalibrationFileError(f"{where}.{key}: expected a string, got {v!r}")
+    return v
+
+
+def _keys(where: str, table: Any, allowed: set[str]) -> None:
+    if not isinstance(table, dict):
+        raise CalibrationFileError(f"{where}: expected a table")
+    unknown = sorted(set(table) - allowed)
+    if unknown:
+        raise CalibrationFileError(f"{where}: unknown key {unknown[0]!r} (known: {', '.join(sorted(allowed))})")
+
+
+def read(path: str | Path) -> CalibrationFile:
+    """Read a calibration file; CalibrationFileError names the file and key on any mistake."""
+    path = Path(path)
+    try:
+        doc = tomllib.loads(path.read_text())
+    except FileNotFoundError as e:
+        raise CalibrationFileError(f"{path}: no such file") from e
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as e:
+        raise CalibrationFileError(f"{path}: not valid TOML: {e}") from e
+    _keys(str(path), doc, {"format", "provenance", "node"})
+    if _want(str(path), doc, "format", int) != FORMAT:
+        raise CalibrationFileError(f"{path}: calibration format {doc['format']}, this rig reads {FORMAT}")
+    prov = doc.get("provenance")
+    where = f"{path}: [provenance]"
+    _keys(where, prov, PROVENANCE_KEYS)
+    provenance: dict[str, Any] = {"created": _want(where, prov, "created", str),
+                                  "rig_version": _want(where, prov, "rig_version", str),
+                                  "g_local": _want(where, prov, "g_local", float)}  # fmt: skip
+    serials = prov.get("rig_serials")
+    if not (isinstance(serials, list) and all(isinstance(s, int) and not isinstance(s, bool) for s in serials)):
+        raise CalibrationFileError(f"{where}.rig_serials: expected a list of integers")
+    provenance["rig_serials"] = serials
+    caps = prov.get("capture", [])
+    if not isinstance(caps, list):
+        raise CalibrationFileError(f"{where}.capture: expected [[provenance.capture]] tables")
+    provenance["capture"] = []
+    for i, c in enumerate(caps):
+        w = f"{where} capture {i + 1}"
+        _keys(w, c, CAPTURE_KEYS)
+        provenance["capture"].append({k: _want(w, c, k, str) for k in ("procedure", "path", "sha256")})
+    nodes_t = doc.get("node")
+    if not isinstance(nodes_t, list) or not nodes_t:
+        raise CalibrationFileError(f"{path}: needs at least one [[node]] table")
+    nodes: dict[int, NodeCalibration] = {}
+    for i, t in enumerate(nodes_t):
+        w = f"{path}: node {i + 1}"
+        _keys(w, t, NODE_KEYS)
+        node = _want(w, t, "node", int)
+        if not 1 <= node <= 127:
+            raise CalibrationFileError(f"{w}.node: 1..127, got {node}")
+        if node in nodes:
+            raise CalibrationFileError(f"{w}: node {node} appears twice")
+        value = {k: _want(w, t, k, float) for k in (*MEASURED, *DERIVED)}
+        sigma = {k: _want(w, t, f"{k}_sigma", float) for k in MEASURED}
+        bad = [k for k in ("radius_m", "scale", "range") if value[k] <= 0] + [k for k, s in sigma.items() if s < 0]
+        if bad:
+            raise CalibrationFileError(f"{w}.{bad[0]}: must be > 0 (sigmas >= 0)")
+        diag = t.get("diagnostics", {})
+        _keys(f"{w}.diagnostics", diag, set(diag) if isinstance(diag, dict) else set())
+        diagnostics = {k: _want(f"{w}.diagnostics", diag, k, float) for k in diag}
+        axis = _want(w, t, "axis", str)
+        if axis not in ("X", "Y", "Z"):
+            raise CalibrationFileError(f"{w}.axis: X, Y or Z, got {axis!r}")
+        nodes[node] = NodeCalibration(node, _want(w, t, "serial", int), axis, value, sigma, diagnostics)
+    return CalibrationFile(nodes, provenance, path)

@@ -1,0 +1,134 @@
+"""Steady segments of a bench capture, and the demodulated terms of each disc in them.
+
+A bench procedure is a sequence of holds: the body still at one orientation,
+each disc at one speed. A hold is found from the data alone (no schedule
+needed): on a coarse grid every disc's in-plane pair, DC term and rate are
+fitted (`demod.least_squares`); where none of them moves for `min_hold_s`,
+the body is still and the speed settled. Inside each hold the samples are
+then cut into non-overlapping windows of whole turns and fitted again, so
+that the terms of different windows are independent (what the regressions
+of `procedures` need for honest uncertainties).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from ..estimator.demod import TWO_PI, least_squares
+from .extract import Capture, DiscSamples
+
+GRID_S = 0.05  # coarse grid for finding holds
+COARSE_TURNS = 2.0
+LOOK_S = 0.25  # steadiness is judged on the change over this span
+STEADY_F = 0.01  # m/s^2: largest change of an in-plane term over LOOK_S in a hold (body still:
+# a turn of the body shows in the plane of two discs at least)
+STEADY_W = 0.002  # largest relative change of a disc rate over LOOK_S in a hold (a speed still
+# settling a little is fine: every window pairs its own DC term with its own rate)
+EDGE_S = 0.1  # trimmed from each end of a hold
+WINDOW_TURNS = 4.0  # turns per fitted window inside a hold
+MIN_RATE = 10.0  # rad/s: a disc slower than this is not spinning
+
+
+@dataclass
+class Windows:
+    """Fitted terms of one disc, one row per window (all inside holds)."""
+
+    t: np.ndarray  # window centre, the node's device time
+    hold: np.ndarray  # index of the hold the window belongs to
+    f1: np.ndarray  # in-plane terms against the encoder angle, m/s^2 (reported scale)
+    f2: np.ndarray
+    dc: np.ndarray
+    var_f: np.ndarray  # variance of f1 (and of f2: equal for whole turns)
+    var_dc: np.ndarray
+    rate: np.ndarray  # disc rate over the window, rad/s
+    sigma: np.ndarray  # residual std: the sample noise
+
+
+@dataclass
+class Hold:
+    t0: float
+    t1: float
+
+
+def _coarse(d: DiscSamples, t_grid: np.ndarray):
+    ls = least_squares(d.t, d.phase, d.a, d.bad, t_grid, COARSE_TURNS, model="trend",
+                       max_gap_s=3.0 / d.info.odr_hz)  # fmt: skip
+    return np.column_stack([ls.f1, ls.f2]), ls.rate
+
+
+def find_holds(cap: Capture, min_hold_s: float = 1.0) -> list[Hold]:
+    """Time spans where every disc's terms and rate stay put for at least min_hold_s."""
+    t_lo = max(float(d.t[0]) for d in cap.discs.values())
+    t_hi = min(float(d.t[-1]) for d in cap.discs.values())
+    if t_hi - t_lo < min_hold_s:
+        return []
+    t_grid = np.arange(math.ceil(t_lo / GRID_S), math.floor(t_hi / GRID_S) + 1) * GRID_S
+    lag = max(int(round(LOOK_S / GRID_S)), 1)
+    steady = np.ones(len(t_grid), dtype=bool)
+    for d in cap.discs.values():
+        terms, rate = _coarse(d, t_grid)
+        ok = np.all(np.isfinite(terms), axis=1) & np.isfinite(rate) & (rate >= MIN_RATE)
+        moved = np.zeros(len(t_grid), dtype=bool)
+        if len(t_grid) > lag:
+            df = np.max(np.abs(terms[lag:] - terms[:-lag]), axis=1)
+            dw = np.abs(rate[lag:] - rate[:-lag])
+            change = ~((df <= STEADY_F) & (dw <= STEADY_W * rate[lag:]))  # NaN counts as a change
+            moved[lag:] |= change  # a change over [i - lag, i] marks both ends
+            moved[:-lag] |= change
+        steady &= ok & ~moved
+    edges = np.flatnonzero(np.diff(np.concatenate(([0], steady.astype(np.int8), [0]))))
+    holds = []
+    for i0, i1 in zip(edges[0::2], edges[1::2], strict=True):
+        t0, t1 = t_grid[i0] + EDGE_S, t_grid[i1 - 1] - EDGE_S
+        if t1 - t0 >= min_hold_s:
+            holds.append(Hold(float(t0), float(t1)))
+    return holds
+
+
+def window_terms(d: DiscSamples, holds: list[Hold], turns: float = WINDOW_TURNS) -> Windows:
+    """Non-overlapping windows of `turns` turns inside each hold, fitted with a trend
+    column (a drifting bias must not leak into the in-plane terms)."""
+    t_out, hold_of = [], []
+    for h, hold in enumerate(holds):
+        ph0, ph1 = np.interp([hold.t0, hold.t1], d.t, d.phase)  # host time -> this disc's phase
+        span = turns * TWO_PI
+        n = int((ph1 - ph0) // span)
+        if n < 1:
+            continue
+        centres = ph0 + span * (np.arange(n) + 0.5) + 0.5 * ((ph1 - ph0) - n * span)
+        t_out.append(np.interp(centres, d.phase, d.t_dev))
+        hold_of.append(np.full(n, h))
+    if not t_out:
+        e = np.zeros(0)
+        return Windows(e, e.astype(np.int64), e, e, e, e, e, e, e)
+    tc = np.concatenate(t_out)
+    ls = least_squares(d.t_dev, d.phase, d.a, d.bad, tc, turns * (1 - 1e-9), model="trend",
+                       max_gap_s=3.0 / d.info.odr_hz)  # fmt: skip
+    ok = ls.valid
+    hold = np.concatenate(hold_of)
+    rate = _fitted_rate(d, tc, turns * (1 - 1e-9))
+    return Windows(tc[ok], hold[ok], ls.f1[ok], ls.f2[ok], ls.dc[ok], 0.5 * (ls.var_f1 + ls.var_f2)[ok],
+                   ls.var_dc[ok], rate[ok], ls.sigma[ok])  # fmt: skip
+
+
+def _fitted_rate(d: DiscSamples, t_c: np.ndarray, turns: float) -> np.ndarray:
+    """Disc rate per window: slope of a straight line through every encoder reading in it.
+
+    (least_squares' own rate joins the two end readings: its encoder noise, times
+    2 k w, would be the largest noise of the DC term against w^2.)"""
+    phi_c = np.interp(t_c, d.t_dev, d.phase)
+    i0 = np.searchsorted(d.phase, phi_c - np.pi * turns, side="left")
+    i1 = np.searchsorted(d.phase, phi_c + np.pi * turns, side="left")
+    count = np.maximum(i1 - i0, 0)
+    ref = np.repeat(np.arange(len(t_c)), count)
+    idx = np.arange(len(ref)) - np.repeat(np.cumsum(count) - count - i0, count)  # i0[w], i0[w] + 1, ...
+    u = d.t_dev[idx] - t_c[ref]
+    p = d.phase[idx] - phi_c[ref]
+    n = np.bincount(ref, minlength=len(t_c)).astype(np.float64)
+    su, sp = np.bincount(ref, u, len(t_c)), np.bincount(ref, p, len(t_c))
+    suu, sup = np.bincount(ref, u * u, len(t_c)), np.bincount(ref, u * p, len(t_c))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return (sup - su * sp / n) / (suu - su * su / n)
