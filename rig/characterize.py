@@ -1,0 +1,317 @@
+"""`rig characterize`: Allan deviation of every sensor and output of a capture (IEEE Std 952 style).
+
+Series, from one capture (static or on a rate table):
+
+* per disc, `raw`: the accelerometer sample stream at the ODR, minus its least-squares fit in
+  the disc angle over the whole run ([1, cos, sin, cos 2, sin 2] of the phase: the in-plane
+  gravity, the centripetal DC and the first harmonic's distortion, constant while the body is
+  still), so what is left is the sensor's own noise and drift;
+* per disc, `e1`, `e2`, `dc`: the demodulated in-plane components (disc frame, before the
+  mount-angle rotation) and DC term, the least-squares fit of rig/estimator/demod.py on the
+  estimator's grid, with the estimator's window and model;
+* fused: fx, fy, fz and the gyro-free rates wx, wy, wz of the estimator (`rig replay`).
+
+For each: the overlapping Allan deviation with its confidence interval (rig/allan.py), and the
+white-noise term (velocity random walk for accelerations, angle random walk for rates, read at
+tau = 1 s on the -1/2 line), the bias instability (flat minimum / 0.664) and the random walk
+(acceleration / rate random walk, at tau = 3 s on the +1/2 line). Written: allan.png (plot),
+noise.txt (table), noise.csv and noise.json (table), allan.csv (every curve).
+
+How the demodulated noise relates to the raw one (the estimator's Cramér–Rao bound, rig/report.py):
+a fit of [cos, sin, 1] to white samples of density N gives each in-plane component the variance
+of 2 / n samples and the DC that of 1 / n, so at averaging times past the window the in-plane
+components show sqrt(2) N and the DC N; a body axis fuses two discs' in-plane components by
+inverse variance, 1 / N_f^2 = sum 1 / (2 N_k^2) (N_f = N for equal discs).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .allan import AllanResult, noise_terms, overlapping_adev
+from .estimator.online import AXIS_NAMES, IN_PLANE, OnlineEstimator
+
+TWO_PI = 2.0 * math.pi
+
+
+@dataclass
+class Series:
+    name: str
+    group: str  # raw | disc | fused
+    kind: str  # accel | rate
+    unit: str
+    tau0: float
+    values: np.ndarray
+    expected_white: float = math.nan  # from the emulator's configuration, when known
+
+
+class _RecordingEstimator(OnlineEstimator):
+    """The estimator of `rig replay`, keeping every sample it is given (for the raw series)."""
+
+    def __init__(self, **kw):
+        super().__init__(**kw)
+        self.kept: dict[int, list] = {}
+        self.infos: dict[int, object] = {}
+
+    def add(self, ns, info) -> None:
+        if len(ns.t):
+            self.kept.setdefault(info.disc_axis, []).append((ns.t, ns.angle, ns.accel, ns.bad, ns.segment))
+            self.infos[info.disc_axis] = info
+        super().add(ns, info)
+
+
+def longest_finite_run(x: np.ndarray) -> np.ndarray:
+    """The longest stretch of consecutive finite values (gaps and invalid rows split a series)."""
+    ok = np.isfinite(x)
+    if not ok.any():
+        return x[:0]
+    edges = np.flatnonzero(np.diff(np.concatenate(([0], ok.astype(np.int8), [0]))))
+    starts, ends = edges[0::2], edges[1::2]
+    j = int(np.argmax(ends - starts))
+    return x[starts[j] : ends[j]]
+
+
+def _harmonic_residual(phase: np.ndarray, a: np.ndarray, bad: np.ndarray) -> np.ndarray:
+    cols = np.column_stack([np.ones_like(phase), np.cos(phase), np.sin(phase), np.cos(2 * phase), np.sin(2 * phase)])
+    good = ~bad
+    coef, *_ = np.linalg.lstsq(cols[good], a[good], rcond=None)
+    out = a - cols @ coef
+    out[bad] = np.nan
+    return out
+
+
+def capture_series(
+    capture: str | Path, out_rate_hz: float = 200.0, turns: float = 3.0, model: str = "quadratic"
+) -> list[Series]:
+    """Every series of the module docstring from one capture."""
+    from .capture import CaptureReader
+    from .estimator.demod import least_squares, unwrap_turns
+    from .pipeline import Pipeline, replay_records
+
+    est = _RecordingEstimator(out_rate_hz=out_rate_hz, turns=turns, model=model)
+    pipeline = Pipeline(estimator=est)
+    replay_records(pipeline, list(CaptureReader(capture)))
+    pipeline.finish()
+    e = pipeline.estimates()
+    out: list[Series] = []
+    dt_out = 1.0 / out_rate_hz
+    for axis in sorted(est.kept):
+        parts = est.kept[axis]
+        last_segment = parts[-1][4]  # a node that restarted: its last segment
+        parts = [p for p in parts if p[4] == last_segment]
+        t, angle, a, bad = (np.concatenate([p[k] for p in parts]) for k in range(4))
+        info = est.infos[axis]
+        phase = angle + TWO_PI * unwrap_turns(angle, t)
+        name = f"disc {AXIS_NAMES[axis]}"
+        out.append(Series(f"{name} raw", "raw", "accel", "m/s²", 1.0 / info.odr_hz,
+                          longest_finite_run(_harmonic_residual(phase, a, bad))))  # fmt: skip
+        t_out = np.arange(math.ceil(t[0] / dt_out), math.floor(t[-1] / dt_out) + 1) * dt_out
+        ls = least_squares(t, phase, a - a[0], bad, t_out, turns, model=model, t_shift=info.filter_delay_s)
+        keep = np.where(ls.valid, 1.0, np.nan)
+        for label, v in (("e1", ls.f1), ("e2", ls.f2), ("dc", ls.dc + a[0])):
+            out.append(Series(f"{name} {label}", "disc", "accel", "m/s²", dt_out, longest_finite_run(v * keep)))
+    rows = np.where(e.valid, 1.0, np.nan)
+    for i, ax in enumerate(AXIS_NAMES):
+        out.append(Series(f"f{ax.lower()}", "fused", "accel", "m/s²", dt_out, longest_finite_run(e.f[:, i] * rows)))
+    for i, ax in enumerate(AXIS_NAMES):
+        out.append(Series(f"w{ax.lower()}", "fused", "rate", "rad/s", dt_out, longest_finite_run(e.w[:, i] * rows)))
+    return out
+
+
+def expected_white(series: list[Series], rig) -> None:
+    """The white-noise density each series should show, from an emulated rig's configuration
+    (module docstring); rates are left unknown (they also carry the encoder's noise)."""
+    n_raw = {}
+    for d in rig.discs:
+        n_raw[d.disc_axis] = d.sensor.noise_per_sample(d.odr_hz) / math.sqrt(d.odr_hz)
+    for s in series:
+        parts = s.name.split()
+        if s.group in ("raw", "disc"):
+            n = n_raw.get(AXIS_NAMES.index(parts[1]))
+            if n is not None:
+                s.expected_white = n * (math.sqrt(2.0) if parts[2] in ("e1", "e2") else 1.0)
+        elif s.kind == "accel":
+            body = "xyz".index(s.name[1])
+            inv = sum(1.0 / (2.0 * n_raw[a] ** 2) for a, slots in IN_PLANE.items() if body in slots and a in n_raw)
+            if inv > 0:
+                s.expected_white = 1.0 / math.sqrt(inv)
+
+
+# ------------------------------------------------------------------ outputs
+
+TERM_NAMES = {"accel": ("VRW", "BI", "AccRW"), "rate": ("ARW", "BI", "RRW")}  # AccRW: acceleration random walk
+
+
+def _units(s: Series) -> tuple[str, str, str]:
+    return f"{s.unit}/√Hz", s.unit, f"{s.unit}/√s"
+
+
+def analyse(series: list[Series], confidence: float = 0.683) -> list[tuple[Series, AllanResult | None, dict]]:
+    out = []
+    for s in series:
+        if len(s.values) < 64:
+            out.append((s, None, {"error": f"only {len(s.values)} consecutive valid values"}))
+            continue
+        r = overlapping_adev(s.values, s.tau0, confidence=confidence)
+        out.append((s, r, noise_terms(r)))
+    return out
+
+
+def table_rows(results) -> list[dict]:
+    rows = []
+    for s, _r, t in results:
+        white, bi, rw = TERM_NAMES[s.kind]
+        u_white, u_bi, u_rw = _units(s)
+        row = {"series": s.name, "group": s.group, "samples": len(s.values), "tau0_s": s.tau0,
+               "duration_s": len(s.values) * s.tau0, "white_term": white, "white": t.get("white", math.nan),
+               "white_unit": u_white, "white_read_over": t.get("white_from", ""),
+               "expected_white": s.expected_white,
+               "bias_instability": t.get("bias_instability", math.nan), "bias_instability_unit": u_bi,
+               "bias_instability_tau_s": t.get("bias_instability_tau", math.nan),
+               "bias_instability_is": t.get("bias_instability_is", t.get("error", "")),
+               "random_walk_term": rw, "random_walk": t.get("random_walk", math.nan), "random_walk_unit": u_rw,
+               "random_walk_read_over": t.get("random_walk_from", "")}  # fmt: skip
+        rows.append(row)
+    return rows
+
+
+def _g(x: float) -> str:
+    return "—" if not math.isfinite(x) else f"{x:.3g}"
+
+
+def format_table(rows: list[dict]) -> str:
+    head = ("series", "white (N)", "expected N", "bias instability (tau)", "random walk (K)")
+    lines = [" | ".join(head), " | ".join("---" for _ in head)]
+    for r in rows:
+        bi = f"{_g(r['bias_instability'])} {r['bias_instability_unit']} ({_g(r['bias_instability_tau_s'])} s)"
+        if "upper" in r["bias_instability_is"]:
+            bi = "≤ " + bi
+        lines.append(" | ".join((
+            r["series"], f"{r['white_term']} {_g(r['white'])} {r['white_unit']}", _g(r["expected_white"]), bi,
+            f"{r['random_walk_term']} {_g(r['random_walk'])} {r['random_walk_unit']}")))  # fmt: skip
+    return "\n".join("| " + x + " |" for x in lines)
+
+
+def plot(results, path: Path, title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    groups = [("raw and demodulated, per disc", lambda s: s.group in ("raw", "disc")),
+              ("fused specific force", lambda s: s.group == "fused" and s.kind == "accel"),
+              ("gyro-free rate", lambda s: s.kind == "rate")]  # fmt: skip
+    fig, axes = plt.subplots(1, 3, figsize=(18, 6))
+    for ax, (label, pick) in zip(axes, groups, strict=True):
+        for s, r, _ in results:
+            if r is None or not pick(s):
+                continue
+            (line,) = ax.loglog(r.tau, r.adev, label=s.name)
+            ax.fill_between(r.tau, r.lo, r.hi, color=line.get_color(), alpha=0.2, lw=0)
+            if math.isfinite(s.expected_white):
+                ax.loglog(r.tau, s.expected_white / np.sqrt(r.tau), ":", color=line.get_color(), lw=1)
+        ax.set_title(label)
+        ax.set_xlabel("averaging time tau, s")
+        ax.set_ylabel("Allan deviation, " + ("rad/s" if "rate" in label else "m/s²"))
+        ax.grid(True, which="both", alpha=0.3)
+        if ax.lines:
+            ax.legend(fontsize=7, ncol=2)
+    conf = next((r.confidence for _, r, _ in results if r is not None), 0.683)
+    fig.suptitle(f"{title}: overlapping Allan deviation, {conf:.1%} confidence bands; dotted: configured white noise")
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
+
+
+def write_outputs(results, out_dir: Path, title: str) -> list[dict]:
+    out_dir.mkdir(parents=True, exist_ok=True)
+    rows = table_rows(results)
+    (out_dir / "noise.txt").write_text(format_table(rows) + "\n")
+    with open(out_dir / "noise.csv", "w", newline="") as fh:
+        w = csv.DictWriter(fh, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
+    clean = [{k: (None if isinstance(v, float) and not math.isfinite(v) else v) for k, v in r.items()} for r in rows]
+    (out_dir / "noise.json").write_text(json.dumps({"title": title, "series": clean}, indent=1) + "\n")
+    with open(out_dir / "allan.csv", "w", newline="") as fh:
+        w = csv.writer(fh)
+        w.writerow(["series", "tau_s", "adev", "lo", "hi", "edf"])
+        for s, r, _ in results:
+            if r is not None:
+                w.writerows([s.name, *map(float, v)] for v in zip(r.tau, r.adev, r.lo, r.hi, r.edf, strict=True))
+    plot(results, out_dir / "allan.png", title)
+    return rows
+
+
+# ------------------------------------------------------------------ command line
+
+
+def add_parser(subparsers) -> argparse.ArgumentParser:
+    p = subparsers.add_parser("characterize", help="Allan deviation of every sensor and output of a capture",
+                              description="Overlapping Allan deviation (IEEE Std 952 style) of each disc's raw "
+                              "samples, its demodulated in-plane components and DC term, and the fused fx, fy, fz, "
+                              "wx, wy, wz; VRW/ARW, bias instability and random walk read off it. Writes "
+                              "allan.png, noise.txt, noise.csv, noise.json and allan.csv.")  # fmt: skip
+    p.add_argument("capture", nargs="?", help="capture file (rig simulate / rig run --record)")
+    p.add_argument("-o", "--out", required=True, help="output directory")
+    p.add_argument(
+        "--emulate",
+        action="store_true",
+        help="record a run on the emulated rig first (into the "
+        "output directory) and characterise it; the table then shows the configured white noise",
+    )
+    p.add_argument(
+        "--scenario",
+        default="static",
+        help="with --emulate: the motion (default static; e.g. ratetable:Z,2 for a spinning run)",
+    )
+    p.add_argument("--config", type=Path, help="with --emulate: rig configuration TOML (examples/*.toml)")
+    p.add_argument("--duration", type=float, default=120.0, help="with --emulate: seconds (default 120)")
+    p.add_argument("--seed", type=int, default=0, help="with --emulate: emulator seed (default 0)")
+    p.add_argument("--out-rate", type=float, default=200.0, help="estimator output rate, Hz (default 200)")
+    p.add_argument("--confidence", type=float, default=0.683, help="confidence of the bands (default 0.683)")
+    p.set_defaults(func=run)
+    return p
+
+
+def run(args) -> int:
+    from .cli import UsageError, _motion_and_rig
+
+    out = Path(args.out)
+    if args.emulate == (args.capture is not None):
+        raise UsageError("give a capture, or --emulate to record one (not both)")
+    if not 0.0 < args.confidence < 1.0:
+        raise UsageError("--confidence must be between 0 and 1")
+    rig = None
+    if args.emulate:
+        from .emulator.simulate import simulate
+
+        if not args.duration > 0:
+            raise UsageError("--duration must be > 0")
+        motion, rig = _motion_and_rig(args)
+        out.mkdir(parents=True, exist_ok=True)
+        capture = out / "run.rigcap"
+        simulate(motion, rig, args.duration, args.seed, capture=capture, meta={"scenario": args.scenario})
+        title = f"emulated {args.scenario}, {args.duration:g} s, seed {args.seed}"
+    else:
+        capture = Path(args.capture)
+        if not capture.is_file():
+            raise UsageError(f"{capture}: no such capture file")
+        title = capture.name
+    series = capture_series(capture, out_rate_hz=args.out_rate)
+    if not series:
+        raise UsageError(f"{capture}: no samples from any disc")
+    if rig is not None:
+        expected_white(series, rig)
+    rows = write_outputs(analyse(series, args.confidence), out, title)
+    print(format_table(rows))
+    print(f"-> {out / 'allan.png'}, noise.txt, noise.csv, noise.json, allan.csv", file=sys.stderr)
+    return 0
