@@ -11,7 +11,9 @@ import sys
 import time
 from pathlib import Path
 
-from . import __version__
+from . import __version__, characterize
+from .calibration import cli as calibrate_cli
+from .calibration.cli import add_calibration_option, calibration_for
 
 
 class UsageError(Exception):
@@ -26,6 +28,12 @@ def _writable(*paths) -> None:
         parent = Path(p).resolve().parent
         if not parent.is_dir():
             raise UsageError(f"{p}: folder {parent} does not exist")
+
+
+def _positive(option: str, value, allow_zero: bool = False) -> None:
+    """Refuse a duration, timeout or rate that is not a positive number."""
+    if value is not None and not (value >= 0 if allow_zero else value > 0):
+        raise UsageError(f"{option} must be {'>=' if allow_zero else '>'} 0, got {value:g}")
 
 
 def _json_safe(x):
@@ -170,6 +178,8 @@ def _replay_can_log(pipeline, path: Path, start: float) -> int:
             batch.append((m.arbitration_id, frame_flags(m), bytes(m.data)))
             batch_t = t
     except Exception as e:  # a damaged log: keep what was read, say where it stopped
+        if t_first is None:  # not one frame: not this format at all
+            raise UsageError(f"{path}: not a {path.suffix or 'CAN'} log python-can can read ({e})") from e
         print(f"note: {path}: reading stopped: {e}", file=sys.stderr)
     if batch:
         pipeline.feed_can(batch, batch_t)
@@ -183,8 +193,9 @@ def cmd_replay(args) -> int:
     if sum(bool(x) for x in (args.capture, args.raw_uart, args.can_log)) != 1:
         raise UsageError("replay needs one of: a CAPTURE, --raw-uart FILE, --can-log FILE")
     _writable(args.estimates, args.summary, args.rrd)
-    pipeline = Pipeline(rerun=_rerun_sink(args))
+    pipeline = Pipeline(rerun=_rerun_sink(args), calibration=calibration_for(args))
     start = time.monotonic()
+    damaged = ""
     try:
         if args.can_log:
             tail = _replay_can_log(pipeline, Path(args.can_log), start)
@@ -203,11 +214,15 @@ def cmd_replay(args) -> int:
         else:
             try:
                 reader = CaptureReader(args.capture)
-                records = list(reader)
             except FileNotFoundError as e:
                 raise UsageError(f"{args.capture}: no such file") from e
             except CaptureError as e:
                 raise UsageError(str(e)) from e
+            records = []
+            try:
+                records.extend(reader)
+            except CaptureError as e:  # damaged in the middle: what came before it still counts
+                damaged = f"{e}; replayed the {len(records)} records before it"
             replay_records(pipeline, records, lambda i: _progress(i, len(records), start))
             tail = reader.truncated_tail
     finally:
@@ -219,6 +234,9 @@ def cmd_replay(args) -> int:
     if pipeline.unaligned_time:
         print("note: a raw UART dump has no receive times; nodes are aligned on their first sample",
               file=sys.stderr)  # fmt: skip
+    if damaged:
+        print(f"rig replay: error: {damaged}", file=sys.stderr)
+        return 1
     return 0
 
 
@@ -285,6 +303,7 @@ def cmd_run(args) -> int:
     from .host import Session
     from .pipeline import Pipeline
 
+    _positive("--duration", args.duration)
     _writable(args.record, args.rrd, args.estimates, args.summary, args.truth_json)
     emulated = None
     clock_t0 = time.monotonic()
@@ -311,12 +330,14 @@ def cmd_run(args) -> int:
                          "--interface/--channel, or --emulate SCENARIO")  # fmt: skip
     default_rrd = None if (args.viewer or args.connect) else args.rrd
     sink = _rerun_sink(args, default_rrd)
-    pipeline = Pipeline(rerun=sink)
+    pipeline = Pipeline(rerun=sink, calibration=calibration_for(args))
     capture = None
     if args.record:
         capture = CaptureWriter(args.record, {"rig": __version__, "source": "run", "link": link.kind,
                                               "where": where, "baud": args.baud})  # fmt: skip
-    session = Session(link, pipeline, capture, t0=clock_t0)
+    # A link that fails is reopened the way it was opened, until it is back.
+    reopen = emulated.open_host_link if emulated is not None else (lambda: _host_link(args)[0])
+    session = Session(link, pipeline, capture, t0=clock_t0, reopen=reopen)
     signal.signal(signal.SIGTERM, lambda *_: (_ for _ in ()).throw(KeyboardInterrupt()))
     interrupted = False
     try:
@@ -325,7 +346,7 @@ def cmd_run(args) -> int:
     except KeyboardInterrupt:
         interrupted = True
     finally:
-        link.close()
+        session.close()  # the reader stops, what it queued is processed, the link closes
         if emulated is not None:
             emulated.close()
         if capture is not None:
@@ -333,6 +354,8 @@ def cmd_run(args) -> int:
         pipeline.finish()
     summary = _write_outputs(args, pipeline)
     _print_link_summary(summary)
+    for line in session.report():
+        print(line, file=sys.stderr)
     if emulated is not None:
         if emulated.error is not None:
             raise emulated.error
@@ -372,10 +395,12 @@ def cmd_report(args) -> int:
     for path in (args.capture, args.truth):
         if not Path(path).is_file():
             raise UsageError(f"{path}: no such file")
+    _positive("--turns", args.turns)
+    _positive("--out-rate", args.out_rate)
     _writable(args.json)
     try:
         est = OnlineEstimator(out_rate_hz=args.out_rate, turns=args.turns, model=args.model)
-        rep, text = report(args.capture, args.truth, args.plots, est)
+        rep, text = report(args.capture, args.truth, args.plots, est, calibration_for(args))
     except UnicodeDecodeError as e:
         raise UsageError(f"{args.truth}: not a truth CSV (binary data)") from e
     except ValueError as e:
@@ -395,6 +420,7 @@ def cmd_emulate(args) -> int:
     from .emulator import links
     from .emulator.rig import EmulatedRig
 
+    _positive("--duration", args.duration)
     motion, cfg = _motion_and_rig(args)
     rig = EmulatedRig(cfg, motion, seed=args.seed)
     if args.link == "virtual":
@@ -430,7 +456,24 @@ CTL_COMMANDS = {
     "start": ("START", None), "stop": ("STOP", None), "info": ("GET_INFO", None),
     "status": ("GET_STATUS", None), "reset-counters": ("RESET_COUNTERS", None),
     "set-odr": ("SET_ODR", "Hz"), "set-range": ("SET_RANGE", "g"), "set-speed": ("SET_SPEED", "rad/s"),
+    "set-cal": ("SET_CALIBRATION", None),
 }  # fmt: skip
+CAL_OPTIONS = ("radius_m", "mount_angle_rad", "tilt_rad", "filter_delay_s", "encoder_latency_s", "scale")
+
+
+def _ctl_calibration(args):
+    """set-cal's six values (SPEC 5.5.1), every one required; None for the other actions."""
+    from .protocol.messages import Calibration
+
+    given = {k: getattr(args, k) for k in CAL_OPTIONS if getattr(args, k) is not None}
+    if args.action != "set-cal":
+        if given:
+            raise UsageError(f"--{next(iter(given)).replace('_', '-')} is for set-cal only")
+        return None
+    missing = [f"--{k.replace('_', '-')}" for k in CAL_OPTIONS if k not in given]
+    if missing:
+        raise UsageError(f"set-cal needs {', '.join(missing)}")
+    return Calibration(**given)
 
 
 def cmd_ctl(args) -> int:
@@ -442,9 +485,14 @@ def cmd_ctl(args) -> int:
     from .protocol.messages import BROADCAST_NODE, Command, Opcode
 
     op_name, unit = CTL_COMMANDS[args.action]
+    _positive("--timeout", args.timeout)
+    _positive("--discover", args.discover, allow_zero=True)
     if unit is None and args.value is not None:
         raise UsageError(f"{args.action} takes no value")
-    if unit is not None:
+    cal = _ctl_calibration(args)
+    if cal is not None:
+        cmd_args = cal.pack()
+    elif unit is not None:
         if args.value is None:
             raise UsageError(f"{args.action} needs a value in {unit}")
         value = args.value * G if unit == "g" else args.value
@@ -463,7 +511,7 @@ def cmd_ctl(args) -> int:
             while session.now() < end:
                 session.poll()
         acks = session.command(Command(node, Opcode[op_name], cmd_args), timeout=args.timeout)
-        want = {"GET_INFO": "info", "GET_STATUS": "status"}.get(op_name)
+        want = {"GET_INFO": "info", "GET_STATUS": "status", "SET_CALIBRATION": "info"}.get(op_name)
         if want:  # the ACK comes first, then the answer itself
             end = session.now() + args.timeout
             seen = {a.node: getattr(pipeline.tracker.nodes[a.node], want) for a in acks}
@@ -473,14 +521,15 @@ def cmd_ctl(args) -> int:
         print(f"rig ctl: {e} ({where})", file=sys.stderr)
         return 4
     except CommandNack as e:
-        print(f"rig ctl: NACK: {e}", file=sys.stderr)
+        why = cal.problem() if cal is not None else None  # the node gives a code; name the field too
+        print(f"rig ctl: NACK: {e}" + (f" ({why})" if why else ""), file=sys.stderr)
         return 3
     finally:
         link.close()
     for a in acks:
         line = {"node": a.node, "command": args.action, "result": "ok"}
         st = pipeline.tracker.nodes[a.node]
-        if op_name == "GET_INFO" and st.info is not None:
+        if op_name in ("GET_INFO", "SET_CALIBRATION") and st.info is not None:
             line["info"] = {k: getattr(st.info, k) for k in st.info.__dataclass_fields__ if not k.startswith("_")}
         if op_name == "GET_STATUS" and st.status is not None:
             line["status"] = {k: getattr(st.status, k) for k in st.status.__dataclass_fields__ if not k.startswith("_")}
@@ -489,8 +538,12 @@ def cmd_ctl(args) -> int:
 
 
 def cmd_screenshot(args) -> int:
+    import re
+
     from .screenshot import screenshot
 
+    if not re.fullmatch(r"[1-9][0-9]*x[1-9][0-9]*", args.size):
+        raise UsageError(f"--size {args.size}: expected WIDTHxHEIGHT in points, e.g. 1600x1000")
     _writable(args.out)
     try:
         with open(args.rrd, "rb") as fh:
@@ -568,6 +621,7 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--can-log", help="a python-can log (candump .log, .asc, .blf, ...) instead of a capture")
     _add_outputs(r)
     r.add_argument("--rrd", help="save the rerun recording to this .rrd file")
+    add_calibration_option(r)
     r.set_defaults(func=cmd_replay, viewer=False, connect=None, memory_limit="1GiB")
 
     u = sub.add_parser("run", help="connect to a rig (real or emulated) and stream it live")
@@ -589,6 +643,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="rig configuration TOML: its [link] says where the rig is; with --emulate, the emulated rig")
     _add_rerun(u)
     _add_outputs(u)
+    add_calibration_option(u)
     u.set_defaults(func=cmd_run)
 
     rp = sub.add_parser("report", help="a capture against its truth: error table, Cramér–Rao bound, plots")
@@ -600,6 +655,7 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--model", default="quadratic", choices=("const", "trend", "linear", "quad", "full", "quadratic"),
                     help="least-squares model (default quadratic; rig/estimator/demod.py)")
     rp.add_argument("--out-rate", type=float, default=200.0, help="output rate, Hz (default 200)")
+    add_calibration_option(rp)
     rp.set_defaults(func=cmd_report)
 
     e = sub.add_parser("emulate", help="run the emulated prototype alone and print where to connect")
@@ -627,6 +683,9 @@ def build_parser() -> argparse.ArgumentParser:
     c.add_argument("--timeout", type=float, default=0.5, help="seconds to wait for each ACK (default 0.5)")
     c.add_argument("--discover", type=float, default=1.2,
                    help="with every node: seconds to listen for nodes first (default 1.2)")
+    for k in CAL_OPTIONS:  # set-cal: the six calibrated DEVICE_INFO constants (protocol/SPEC.md 5.5.1)
+        unit = {"m": "m", "rad": "rad", "s": "s"}.get(k.rsplit("_", 1)[-1], "m/s² per LSB")
+        c.add_argument(f"--{k.replace('_', '-')}", dest=k, type=float, help=f"set-cal: {k}, {unit}")
     c.set_defaults(func=cmd_ctl)
 
     sh = sub.add_parser("screenshot", help="a PNG of a .rrd recording, from the real viewer run headless")
@@ -634,6 +693,8 @@ def build_parser() -> argparse.ArgumentParser:
     sh.add_argument("--out", required=True, help="PNG to write")
     sh.add_argument("--size", default="1600x1000", help="window size in points (default 1600x1000)")
     sh.set_defaults(func=cmd_screenshot)
+    calibrate_cli.add_parser(sub)  # rig calibrate (rig/calibration/cli.py)
+    characterize.add_parser(sub)  # rig characterize (rig/characterize.py)
     return p
 
 

@@ -1,6 +1,7 @@
 """`rig ctl` against the emulated rig: ACK, NACK with its reason, and a timeout."""
 
 import json
+import struct
 
 import pytest
 
@@ -66,3 +67,46 @@ def test_run_finds_the_rig_from_the_config_file(tmp_path, capsys):
         assert "unknown key 'prot'" in capsys.readouterr().err
     finally:
         el.close()
+
+
+CAL = {"radius_m": 0.0123, "mount_angle_rad": -0.25, "tilt_rad": 0.002, "filter_delay_s": 0.0015,
+       "encoder_latency_s": 3e-6, "scale": 1.6e-4}  # fmt: skip
+
+
+def _cal_args(**change) -> list[str]:
+    return [a for k, v in (CAL | change).items() for a in (f"--{k.replace('_', '-')}", repr(v))]
+
+
+def _f32(x: float) -> float:
+    return struct.unpack("<f", struct.pack("<f", x))[0]
+
+
+def test_set_calibration_ack_and_nack(where, capsys):
+    # ACK, and the DEVICE_INFO that follows it carries the six values (as f32)
+    assert main(["ctl", *where, "--node", "2", "set-cal", *_cal_args(), "--timeout", "3"]) == 0
+    line = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert line["node"] == 2 and line["command"] == "set-cal" and line["result"] == "ok"
+    assert {k: line["info"][k] for k in CAL} == {k: _f32(v) for k, v in CAL.items()}
+    # a later GET_INFO still reports them; the other nodes kept their own
+    assert main(["ctl", *where, "info", "--timeout", "3", "--discover", "2.5"]) == 0
+    infos = {x["node"]: x["info"] for x in map(json.loads, capsys.readouterr().out.strip().splitlines())}
+    assert infos[2]["radius_m"] == _f32(CAL["radius_m"]) and infos[2]["tilt_rad"] == _f32(CAL["tilt_rad"])
+    assert infos[1]["radius_m"] != _f32(CAL["radius_m"]) and infos[3]["scale"] != _f32(CAL["scale"])
+
+    # NACK: exit 3 with the node's reason and the field at fault; nothing changes
+    for change, field in [({"filter_delay_s": 0.2}, "filter_delay_s"), ({"radius_m": float("nan")}, "radius_m"),
+                          ({"mount_angle_rad": 4.0}, "mount_angle_rad"), ({"scale": -1e-4}, "scale")]:  # fmt: skip
+        assert main(["ctl", *where, "--node", "2", "set-cal", *_cal_args(**change), "--timeout", "3"]) == 3
+        err = capsys.readouterr().err
+        assert "node 2 refused SET_CALIBRATION: bad argument" in err and f"({field} " in err, err
+    assert main(["ctl", *where, "--node", "2", "info", "--timeout", "3"]) == 0
+    info = json.loads(capsys.readouterr().out.strip().splitlines()[-1])["info"]
+    assert {k: info[k] for k in CAL} == {k: _f32(v) for k, v in CAL.items()}
+
+
+def test_set_calibration_usage(capsys):
+    args = _cal_args()
+    assert main(["ctl", "--serial", "/dev/null", "set-cal", *args[:-2]]) == 2
+    assert "set-cal needs --scale" in capsys.readouterr().err
+    assert main(["ctl", "--serial", "/dev/null", "start", "--radius-m", "0.01"]) == 2
+    assert "--radius-m is for set-cal only" in capsys.readouterr().err
