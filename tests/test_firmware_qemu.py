@@ -19,7 +19,6 @@ both for `make test`).
 from __future__ import annotations
 
 import math
-import re
 import shutil
 import socket
 import struct
@@ -30,6 +29,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from bench.firmware_bench import instructions_per_sample, qemu_command
 
 from rig.pipeline import Pipeline
 from rig.protocol.messages import (
@@ -76,9 +76,7 @@ def image() -> Path:
 
 
 def qemu(elf: Path, mode: str, serial: str, shift: int) -> list[str]:
-    return ["qemu-system-arm", "-M", "mps2-an385", "-nographic", "-monitor", "none",
-            "-semihosting-config", f"enable=on,target=native,arg={mode}",
-            "-icount", f"shift={shift},align=off,sleep=off", "-serial", serial, "-kernel", str(elf)]  # fmt: skip
+    return qemu_command(elf, mode, serial, shift)
 
 
 def run_selftest(elf: Path, out: Path) -> tuple[bytes, str]:
@@ -280,16 +278,9 @@ def test_command_round_trip(image: Path) -> None:
 
 
 def test_bench_instructions_per_sample(image: Path, tmp_path: Path) -> None:
-    p = subprocess.run(qemu(image, "bench", f"file:{tmp_path / 'bench.bin'}", 0), capture_output=True, text=True,
-                       timeout=60)  # fmt: skip
-    assert p.returncode == 0, p.stdout + p.stderr
-    m = re.search(r"bench samples=(\d+) data_ready_x100=(\d+) spi_models_x100=(\d+) disc_model_x100=(\d+) "
-                  r"poll_x100=(\d+) drain_x100=(\d+) overruns=0", p.stdout + p.stderr)  # fmt: skip
-    assert m, p.stdout + p.stderr
-    ready, spi, _, poll, drain = (int(x) / 100 for x in m.groups()[1:])
-    # node + drivers in the interrupt, without the register models behind the SPI HAL
-    isr = ready - spi
-    assert 50 < isr < 1000, isr
-    assert 50 < poll < 1000, poll
-    print(f"\nCortex-M3 instructions per sample: data-ready {isr:.0f} (+{spi:.0f} in the SPI register models), "
-          f"batch+encode+frame {poll:.0f}, UART drain {drain:.0f}")  # fmt: skip
+    # The figure `make bench` reports (tests/bench/firmware_bench.py), checked to be sane here.
+    ips = instructions_per_sample(image, tmp_path / "bench.bin")
+    assert 50 < ips["isr"] < 1000, ips  # node + drivers in the interrupt, without the SPI register models
+    assert 50 < ips["framing"] < 1000, ips
+    print(f"\nCortex-M3 instructions per sample: data-ready {ips['isr']:.0f} (+{ips['spi_models']:.0f} in the SPI "
+          f"register models), batch+encode+frame {ips['framing']:.0f}, UART drain {ips['drain']:.0f}")
