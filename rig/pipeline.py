@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import math
 from collections import Counter
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -44,6 +45,8 @@ class Pipeline:
     # batches with it. The decision depends only on the records, so a replay
     # holds exactly what the live run held.
     hold_s: float = 0.02
+    # Called with every new block of estimates, as soon as it exists (a latency probe, a consumer).
+    on_estimates: Callable[[Estimates], None] | None = None
     decoder: UartDecoder = field(default_factory=UartDecoder)
     tracker: NodeTracker = field(default_factory=NodeTracker)
     calibration: Any = None  # a rig.calibration CalibrationFile: replaces the nodes' DEVICE_INFO constants
@@ -123,6 +126,8 @@ class Pipeline:
 
     def _emit(self, est: Estimates) -> None:
         if len(est):
+            if self.on_estimates is not None:
+                self.on_estimates(est)
             if self.keep_estimates:
                 self.parts.append(est)
             if self.rerun is not None:

@@ -65,16 +65,8 @@ def test_live_session_over_a_pty_stays_steady(tmp_path):
     emu = PtyEmulator(EmulatedRig(default_rig(), Static(), seed=10)).start()
     pipeline = Pipeline(rerun=RerunSink(save=tmp_path / "live.rrd"), keep_estimates=False)
     session = Session(SerialLink(emu.path), pipeline, t0=emu.t0, status_line=False)
-    lat: list[np.ndarray] = []
-    update = pipeline.estimator.update
-
-    def timed_update(min_rows=1):
-        e = update(min_rows)
-        if len(e):
-            lat.append(session.now() - e.t)
-        return e
-
-    pipeline.estimator.update = timed_update
+    lat: list[np.ndarray] = []  # per block of estimates: now minus each row's time
+    pipeline.on_estimates = lambda e: lat.append(session.now() - e.t)
     rows = []
     try:
         session.start_streaming()

@@ -199,16 +199,8 @@ def bench_latency(seconds: float) -> dict:
     emu = PtyEmulator(rig).start()
     pipeline = Pipeline(min_rows=1)
     session = Session(SerialLink(emu.path), pipeline, t0=emu.t0, status_line=False)
-    lat: list[np.ndarray] = []
-    update = pipeline.estimator.update
-
-    def timed_update(min_rows=1):
-        e = update(min_rows)
-        if len(e):
-            lat.append(session.now() - e.t)
-        return e
-
-    pipeline.estimator.update = timed_update
+    lat: list[np.ndarray] = []  # per block of estimates: now minus each row's time
+    pipeline.on_estimates = lambda e: lat.append(session.now() - e.t)
     session.start_streaming()
     session.run(seconds)
     emu.close()
