@@ -31,7 +31,6 @@ import select
 import socket
 import threading
 import time
-import tty
 
 import can
 
@@ -49,6 +48,7 @@ from ..transport.can_errors import (
     CAN_ERR_RESTARTED,
     error_frame,
 )
+from .pty_port import close_pty, open_pty, remove_link
 from .rig import EmulatedRig
 from .runner import EmulatorThread
 
@@ -273,16 +273,7 @@ class SlcanEmulator(_CanEmulator):
         self._plug()
 
     def _plug(self) -> None:
-        self.master, self._slave = os.openpty()
-        tty.setraw(self._slave)
-        os.set_blocking(self.master, False)
-        self.path = os.ttyname(self._slave)
-        if self.link is not None:
-            tmp = f"{self.link}.tmp"
-            if os.path.lexists(tmp):
-                os.unlink(tmp)
-            os.symlink(self.path, tmp)
-            os.replace(tmp, self.link)
+        self.master, self._slave, self.path = open_pty(self.link)
         self.open = False  # a freshly plugged adapter waits for its O command
         self.plugged = True
         self._line = bytearray()
@@ -293,13 +284,7 @@ class SlcanEmulator(_CanEmulator):
         PtyEmulator.unplug); the bus runs on, unheard."""
         with self._io_lock:
             self.plugged = False
-            if self.link is not None and os.path.islink(self.link):
-                os.unlink(self.link)
-            for fd in (self.master, self._slave):
-                try:
-                    os.close(fd)
-                except OSError:
-                    pass
+            close_pty(self.master, self._slave, self.link)
 
     def replug(self) -> None:
         with self._io_lock:
@@ -394,8 +379,7 @@ class SlcanEmulator(_CanEmulator):
         super().close()
         if self.plugged:
             self.unplug()
-        if self.link is not None and os.path.islink(self.link):
-            os.unlink(self.link)
+        remove_link(self.link)
 
 
 class SocketcandEmulator(_CanEmulator):

@@ -16,9 +16,9 @@ import os
 import select
 import threading
 import time
-import tty
 
 from ..protocol.uart import UartDecoder, frame
+from .pty_port import close_pty, open_pty, remove_link
 from .rig import EmulatedRig
 from .runner import EmulatorThread
 
@@ -45,16 +45,7 @@ class PtyEmulator(EmulatorThread):
         self._last_drain = time.monotonic()  # real time: a test's clock may run faster
 
     def _plug(self) -> None:
-        self.master, self._slave = os.openpty()
-        tty.setraw(self._slave)  # no echo, no line discipline before the client opens it
-        os.set_blocking(self.master, False)
-        self.path = os.ttyname(self._slave)
-        if self.link is not None:
-            tmp = f"{self.link}.tmp"
-            if os.path.lexists(tmp):
-                os.unlink(tmp)
-            os.symlink(self.path, tmp)
-            os.replace(tmp, self.link)
+        self.master, self._slave, self.path = open_pty(self.link)
         self.plugged = True
 
     def unplug(self) -> None:
@@ -63,13 +54,7 @@ class PtyEmulator(EmulatorThread):
         name must not get whatever pty takes the old number meanwhile)."""
         with self._lock:
             self.plugged = False
-            if self.link is not None and os.path.islink(self.link):
-                os.unlink(self.link)
-            for fd in (self.master, self._slave):
-                try:
-                    os.close(fd)
-                except OSError:
-                    pass
+            close_pty(self.master, self._slave, self.link)
             self._queue.clear()
 
     def replug(self) -> None:
@@ -145,8 +130,7 @@ class PtyEmulator(EmulatorThread):
         self.stop()
         if self.plugged:
             self.unplug()
-        if self.link is not None and os.path.islink(self.link):
-            os.unlink(self.link)
+        remove_link(self.link)
 
 
 class PtyPerDiscEmulator(EmulatorThread):
@@ -172,31 +156,16 @@ class PtyPerDiscEmulator(EmulatorThread):
         self._index = {n: i for i, n in enumerate(self.node_ids)}
 
     def _plug(self, i: int) -> None:
-        master, slave = os.openpty()
-        tty.setraw(slave)
-        os.set_blocking(master, False)
+        master, slave, self.paths[i] = open_pty(self.links[i] if self.links is not None else None)
         self.ports[i] = (master, slave, bytearray(), UartDecoder())
-        self.paths[i] = os.ttyname(slave)
-        if self.links is not None:
-            tmp = f"{self.links[i]}.tmp"
-            if os.path.lexists(tmp):
-                os.unlink(tmp)
-            os.symlink(self.paths[i], tmp)
-            os.replace(tmp, self.links[i])
 
     def unplug(self, i: int) -> None:
         """Adapter `i` goes away: its pty closes under the host, its name goes (see
         PtyEmulator.unplug); its node runs on, unheard."""
         with self._lock:
             port, self.ports[i] = self.ports[i], None
-            if self.links is not None and os.path.islink(self.links[i]):
-                os.unlink(self.links[i])
-            if port is not None:
-                for fd in port[:2]:
-                    try:
-                        os.close(fd)
-                    except OSError:
-                        pass
+            master, slave = port[:2] if port is not None else (None, None)
+            close_pty(master, slave, self.links[i] if self.links is not None else None)
 
     def replug(self, i: int) -> None:
         with self._lock:
@@ -252,5 +221,4 @@ class PtyPerDiscEmulator(EmulatorThread):
         for i in range(len(self.ports)):
             self.unplug(i)
         for path in self.links or []:
-            if os.path.islink(path):
-                os.unlink(path)
+            remove_link(path)
