@@ -56,7 +56,7 @@ class NodeSamples:
     index: np.ndarray  # unwrapped sample index
     angle: np.ndarray  # encoder angle, rad in [0, 2pi), as read (no corrections)
     accel: np.ndarray  # m/s^2
-    bad: np.ndarray  # bool: encoder error or saturation
+    bad: np.ndarray  # bool: encoder error, saturation, or the first sample after a clock step
     segment: int  # increments when the node restarts
 
 
@@ -170,12 +170,13 @@ class NodeTracker:
         out = []
         while batches:
             fast = self._unwrap_fast(st, batches, hz)
+            steps: list[int] = []
             if fast is not None:
                 used, (t0u, idxu) = len(batches), fast
             else:
-                used, t0u, idxu = self._unwrap_each(st, batches, hz)
+                used, t0u, idxu, steps = self._unwrap_each(st, batches, hz)
             if used:
-                out.append(self._samples(st, decode_batches(batches[:used], t0u, idxu), hz))
+                out.append(self._samples(st, decode_batches(batches[:used], t0u, idxu), hz, steps))
             batches = batches[used:]
             if batches:  # batches[0] starts after a restart
                 st.restarts += 1
@@ -218,9 +219,11 @@ class NodeTracker:
     @staticmethod
     def _unwrap_each(st: NodeState, batches: list[SampleBatch], hz: float):
         """Batch by batch, up to (not including) the first that shows a restart: a time
-        or a sample index that went backwards. Returns (batches used, t0s, indices)."""
+        or a sample index that went backwards. Returns (batches used, t0s, indices, the
+        batches whose clock stepped)."""
         t0u = np.empty(len(batches), dtype=np.int64)
         idxu = np.empty(len(batches), dtype=np.int64)
+        steps: list[int] = []
         for i, b in enumerate(batches):
             if st.last_t0 is None:
                 t0, first = b.t0, b.first_index
@@ -228,7 +231,7 @@ class NodeTracker:
                 dt = _signed32(b.t0 - st.last_t0)
                 di = _signed32(b.first_index - st.last_first)
                 if dt < 0 or di < 0:
-                    return i, t0u[:i], idxu[:i]
+                    return i, t0u[:i], idxu[:i], steps
                 if st.period_ticks > 0 and abs(dt - di * st.period_ticks) > _step_limit(st):
                     # The samples are consecutive but the time jumped: the node's clock
                     # stepped. Its old map no longer holds: start the map again, and enter
@@ -236,6 +239,7 @@ class NodeTracker:
                     st.clock_steps += 1
                     st.clock.reset()
                     st.slew_from = None
+                    steps.append(i)
                 t0, first = st.last_t0 + dt, st.last_first + di
             st.frames += 1
             if st.last_end_index is not None and first > st.last_end_index:
@@ -246,15 +250,17 @@ class NodeTracker:
                 st.period_ticks = b.span / (b.n - 1)
             t0u[i], idxu[i] = t0, first
             st.clock.observe((t0 + b.span) / hz, b.t_host)
-        return len(batches), t0u, idxu
+        return len(batches), t0u, idxu, steps
 
-    def _samples(self, st: NodeState, d, hz: float) -> NodeSamples:
+    def _samples(self, st: NodeState, d, hz: float, clock_steps: list[int] | None = None) -> NodeSamples:
         info = st.info
         assert info is not None
         st.samples += len(d.raw)
         t_dev = d.ticks / hz
         bad = (d.flags & (FLAG_ENC_ERR | FLAG_SAT)) != 0
         st.flagged += int(bad.sum())
+        if clock_steps:  # the device time between these and the samples before them is unknown
+            bad[d.batch_start[clock_steps]] = True
         return NodeSamples(
             node=st.node,
             t=self._slewed(st, t_dev),

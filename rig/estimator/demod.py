@@ -235,7 +235,8 @@ def _block_window_sums(cols: np.ndarray, i0: np.ndarray, i1: np.ndarray, origin:
 def least_squares(t: np.ndarray, phi: np.ndarray, a: np.ndarray, bad: np.ndarray,
                   t_out: np.ndarray, turns: float = 1.0, trend: bool = True,
                   max_gap_s: float = 0.0, model: str | None = None,
-                  t_shift: float = 0.0, origin: int | None = None) -> LsResult:
+                  t_shift: float = 0.0, origin: int | None = None,
+                  t_rate: np.ndarray | None = None) -> LsResult:
     """Fit over `turns` revolutions centred on each t_out + t_shift.
 
     Models (columns; tau = time from the window centre):
@@ -255,6 +256,8 @@ def least_squares(t: np.ndarray, phi: np.ndarray, a: np.ndarray, bad: np.ndarray
     began), if known: the window sums then come from blocks fixed in the stream
     (_block_window_sums, faster). Either way a row does not depend on how the
     stream was cut.
+    `t_rate`: the sample times the disc rate is measured against, if not `t`
+    (the node's own clock: free of the steps and slewing of a host-time map).
     """
     model = model or ("trend" if trend else "const")
     if model not in MODELS:
@@ -324,7 +327,8 @@ def least_squares(t: np.ndarray, phi: np.ndarray, a: np.ndarray, bad: np.ndarray
     sigma2 = rss / np.maximum(n - p, 1)
     i_last = np.minimum(np.maximum(i1 - 1, 0), len(t) - 1)
     i_first = np.minimum(i0, len(t) - 1)
-    rate = (phi[i_last] - phi[i_first]) / np.maximum(t[i_last] - t[i_first], 1e-12)
+    tr = t if t_rate is None else t_rate
+    rate = (phi[i_last] - phi[i_first]) / np.maximum(tr[i_last] - tr[i_first], 1e-12)
     res = LsResult(
         t=t_out, f1=x[:, 0], f2=x[:, 1], dc=x[:, 2],
         var_f1=sigma2 * inv[:, 0, 0], var_f2=sigma2 * inv[:, 1, 1], var_dc=sigma2 * inv[:, 2, 2],
