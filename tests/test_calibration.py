@@ -8,6 +8,7 @@ report by realistic amounts (radius -3..+2.5 %, mounting 2.5..4 deg, net delay
 from __future__ import annotations
 
 import math
+import time
 from pathlib import Path
 
 import numpy as np
@@ -17,6 +18,7 @@ from rig.calibration import calfile
 from rig.calibration.bench import emulate_procedures
 from rig.calibration.calfile import CalibrationFile, CalibrationFileError, NodeCalibration
 from rig.calibration.calibrate import calibrate, split_delay
+from rig.calibration.extract import CalibrationError
 from rig.cli import main
 from rig.config import ConfigError, load_rig
 from rig.emulator.scenarios import lookup
@@ -204,3 +206,192 @@ def test_config_reported_and_calibration_keys(tmp_path):
     path.write_text(text.replace("tilt_rad = 0.0\n", "tilt_rad = 'none'\n", 1))
     with pytest.raises(ConfigError, match="tilt_rad: expected a finite number"):
         load_rig(path)
+
+
+# ------------------------------------------------------------------ a calibration of another rig
+
+
+def test_mismatched_serial_is_warned_by_replay_report_and_run(bench, tmp_path, capsys):
+    """A file calibrated on other discs (node 2's serial differs): every command that applies it
+    says so, naming the node and both serials, and leaves that node's constants alone."""
+    cfg, cal, _, out, *_ = bench
+    serial = cal.nodes[2].serial
+    path = tmp_path / "other.toml"
+    path.write_text(cal.dumps().replace(f"serial = {serial}\n", f"serial = {serial + 16}\n"))
+    want = f"not applied to node 2: the node is serial {serial:#x}, the file calibrated serial {serial + 16:#x}"
+    capture, truth = tmp_path / "s.rigcap", tmp_path / "s.csv"
+    assert main(["simulate", "--config", str(BENCH), "--scenario", "static", "--duration", "3", "--out",
+                 str(capture), "--truth", str(truth)]) == 0  # fmt: skip
+    capsys.readouterr()
+    assert main(["replay", str(capture), "--calibration", str(path)]) == 0
+    err = capsys.readouterr().err
+    assert err.count(want) == 1 and "node 1" not in err.split("warning:")[1].split("\n")[0], err
+    assert main(["report", str(capture), "--truth", str(truth), "--calibration", str(path)]) == 0
+    assert want in capsys.readouterr().err
+    from rig.emulator import links
+    from rig.emulator.motion import Static
+    from rig.emulator.rig import EmulatedRig
+
+    el = links.start("pty", EmulatedRig(cfg, Static(), seed=2))
+    try:
+        assert main(["run", "--serial", el.connect["port"], "--duration", "1.5", "--calibration", str(path)]) == 0
+    finally:
+        el.close()
+    assert capsys.readouterr().err.count(want) == 1
+    # the matching file: no warning
+    good = tmp_path / "good.toml"
+    cal.write(good)
+    assert main(["replay", str(capture), "--calibration", str(good)]) == 0
+    assert "not applied" not in capsys.readouterr().err
+
+
+# ------------------------------------------------------------------ rate table
+
+# Tolerances of the rate-table results (README "Calibration" has the measured errors).
+GK_TOLERANCE = 5e-7  # m: G k from the 2 k w W term (0.01 % of 5 mm)
+RATE_SCALE_TOLERANCE = 3e-4  # the gyro-free rate's scale factor about each disc axis
+
+
+@pytest.fixture(scope="module")
+def table(bench):
+    cfg, _, _, out, static, sweep = bench
+    from rig.calibration.bench import RATE_TABLE_RATES, emulate_rate_table
+
+    path = out / "ratetable.rigcap"
+    emulate_rate_table(path, cfg, seed=7)
+    return path, calibrate(static, sweep, table=path), RATE_TABLE_RATES
+
+
+def test_rate_table_recovers_gk_and_the_rate_scale(bench, table):
+    cfg, cal_plain, rig, *_ = bench
+    _, cal, rates = table
+    truth = _truth(cfg, rig)
+    for d in cfg.discs:
+        n = cal.nodes[d.node]
+        diag = n.diagnostics
+        gain = 1 + d.sensor.scale_error
+        gk = gain * d.radius_m * math.cos(d.mount_angle_rad) * math.cos(d.tilt_rad)
+        err = diag["ratetable_gk_m"] - gk
+        assert abs(err) <= GK_TOLERANCE and abs(err) <= MAX_SIGMAS * diag["ratetable_gk_sigma"], (d.node, err)
+        assert diag["ratetable_max_rate"] == max(abs(r) for r in rates) and diag["ratetable_holds"] >= 5
+        # the drawing's constants: the rate about this axis is off by G k / k_drawing
+        assert diag["rate_scale_reported"] == pytest.approx(gk / 0.005, abs=RATE_SCALE_TOLERANCE)
+        assert abs(gk / 0.005 - 1) > 0.025  # (and that is a real error: 2.5..3.7 %)
+        assert abs(diag["rate_scale"] - 1) <= RATE_SCALE_TOLERANCE
+        assert abs(diag["rate_scale"] - 1) <= MAX_SIGMAS * diag["rate_scale_sigma"]
+        # the sweep's G k agrees; with the table's, the radius is as good as before, or better
+        both = math.hypot(diag["sweep_gk_sigma"], diag["ratetable_gk_sigma"])
+        assert abs(diag["sweep_gk_m"] - diag["ratetable_gk_m"]) <= 3 * both
+        assert abs(n.value["radius_m"] - d.radius_m) <= TOLERANCE["radius_m"]
+        assert n.sigma["radius_m"] <= cal_plain.nodes[d.node].sigma["radius_m"]
+        for key in ("mount_angle_rad", "tilt_rad", "delay_s", "scale_factor"):
+            assert abs(n.value[key] - truth[d.node][key]) <= TOLERANCE[key]
+    assert [c["procedure"] for c in cal.provenance["capture"]] == ["static", "sweep", "rate-table"]
+
+
+def test_rate_table_estimate_after_calibration(bench, table):
+    """The host's own gyro-free rate on the rate table: within 0.1 % of the table's rate about
+    every axis with the calibration, 2.5..3.7 % off with the drawing's constants."""
+    cfg, *_ = bench
+    path, cal, rates = table
+    from rig.emulator.scenarios import TableAxes
+
+    motion = TableAxes(rates, hold=3.0, t_still=3.0)  # as emulate_rate_table records it
+    scales = {}
+    for name, c in (("drawing", None), ("calibrated", cal)):
+        est, _ = replay(path, OnlineEstimator(), c)
+        _, w_true = motion.state(est.t)
+        for axis in range(3):
+            turning = (np.abs(w_true[:, axis]) > 1.5) & est.valid & np.isfinite(est.w[:, axis])
+            steady = turning & (np.abs(np.gradient(w_true[:, axis], est.t)) < 1e-6)
+            assert steady.sum() > 200, (name, axis)
+            x, y = w_true[steady, axis], est.w[steady, axis]
+            scales[name, axis] = float(np.sum(x * y) / np.sum(x * x))
+    for axis in range(3):
+        assert abs(scales["calibrated", axis] - 1) < 1e-3, scales
+        assert abs(scales["drawing", axis] - 1) > 0.02, scales
+
+
+def test_rate_table_refuses_what_it_cannot_use(bench, table, tmp_path):
+    _, _, _, out, static, sweep = bench
+    path, *_ = table
+    with pytest.raises(CalibrationError, match="none of the table rates 0, 1, 3"):
+        calibrate(static, sweep, table=path, table_rates=[1.0, 3.0])
+    with pytest.raises(CalibrationError, match="needs the table at rest and 2 or more rates"):
+        calibrate(static, sweep, table=static, table_rates=[2.0])  # the static positions: never turning
+    with pytest.raises(CalibrationError, match="which rates did the table turn at"):
+        calibrate(static, sweep, table=static)  # no rates given, none recorded
+
+
+# ------------------------------------------------------------------ live, over a real link
+
+# Live: shorter holds (0.8 s) than the offline procedures, so looser than TOLERANCE (README).
+LIVE_TOLERANCE = {"radius_m": 3e-6, "mount_angle_rad": 1e-3, "tilt_rad": 5e-4, "delay_s": 1e-5, "scale_factor": 5e-4}
+
+
+@pytest.mark.parametrize("kind", ["pty"])  # socketcand: not yet reliable on a loaded machine (README)
+def test_live_procedures_calibrate_and_send(kind, tmp_path, capsys):
+    """`rig calibrate --record-static --record-sweep -o --send` against the emulated prototype
+    behind a real link: the six positions found as the rig is turned (no prompt), the sweep
+    stepped by SET_SPEED and each step taken once the data shows it settled, the fit, and
+    SET_CALIBRATION whose DEVICE_INFO then reports the measured constants."""
+    from rig.emulator import links
+    from rig.emulator.rig import EmulatedRig
+    from rig.emulator.scenarios import DIAGONAL, SIX_POSITIONS, Positions
+    from rig.host import Session
+    from rig.pipeline import Pipeline
+
+    cfg = load_rig(BENCH)
+    for d in cfg.discs:
+        d.motor.tau_s = 0.1  # a quick speed loop: the recorder waits for whatever it is
+    # the first position longer (the host connects while it goes on), the diagonal last
+    motion = Positions((*SIX_POSITIONS[:1] * 3, *SIX_POSITIONS, DIAGONAL), hold=1.8, move=0.3)
+    el = links.start(kind, EmulatedRig(cfg, motion, seed=4))
+    c = el.connect
+    can = ["--can", "socketcand:can0", "--can-arg", f"host={c.get('host')}", "--can-arg", f"port={c['port']}"]
+    where = ["--serial", c["port"]] if kind == "pty" else can
+    static, sweep, out = tmp_path / "static.rigcap", tmp_path / "sweep.rigcap", tmp_path / "cal.toml"
+    try:
+        assert main(["calibrate", "--record-static", str(static), "--record-sweep", str(sweep), "-o", str(out),
+                     "--send", *where, "--no-prompt", "--hold", "0.8", "--timeout", "30"]) == 0  # fmt: skip
+        text = capsys.readouterr()
+        assert text.out.count("SET_CALIBRATION acknowledged; DEVICE_INFO reports it") == 3, text
+        assert all(f"{p} up: held" in text.err for p in ("+X", "-X", "+Y", "-Y", "+Z", "-Z")), text.err
+        assert text.err.count("x speed: settled") == 4, text.err
+        # the nodes report the file's constants from now on (a new session hears them)
+        link = el.open_host_link()
+        pipeline = Pipeline()
+        with Session(link, pipeline, status_line=False) as session:
+            session.start_streaming()
+            end = time.monotonic() + 1.5
+            while time.monotonic() < end:
+                session.poll()
+        assert el.error is None
+    finally:
+        el.close()
+    cal = calfile.read(out)
+    for d in cfg.discs:
+        n = cal.nodes[d.node]
+        info = pipeline.tracker.nodes[d.node].info
+        assert info.radius_m == pytest.approx(n.value["radius_m"], rel=1e-6)
+        assert info.mount_angle_rad == pytest.approx(n.value["mount_angle_rad"], rel=1e-6)
+        assert info.scale == pytest.approx(n.value["scale"], rel=1e-6)
+        truth = {"radius_m": d.radius_m, "mount_angle_rad": d.mount_angle_rad, "tilt_rad": d.tilt_rad,
+                 "delay_s": d.encoder.latency_s - d.sensor.filter_delay_s,
+                 "scale_factor": 1 + d.sensor.scale_error}  # fmt: skip
+        for key, true in truth.items():
+            err = n.value[key] - true
+            assert abs(err) <= LIVE_TOLERANCE[key], (kind, d.node, key, err)
+            assert abs(err) <= MAX_SIGMAS_OF.get(key, MAX_SIGMAS) * n.sigma[key], (kind, d.node, key, err, n.sigma[key])
+    # each capture replays into the same fit, and its holds are those the recorder took
+    assert calibrate(static, sweep, min_hold_s=0.8).nodes[1].value == cal.nodes[1].value
+
+
+def test_live_refuses_without_a_rig(tmp_path, capsys):
+    assert main(["calibrate", "--record-sweep", str(tmp_path / "s.rigcap")]) == 2
+    assert "say where the rig is" in capsys.readouterr().err
+    assert main(["calibrate", "--record-sweep", str(tmp_path / "s.rigcap"), "--sweep", str(tmp_path / "x"),
+                 "--serial", "/dev/null"]) == 2  # fmt: skip
+    assert "give each procedure once" in capsys.readouterr().err
+    assert main(["calibrate", "--record-static", str(tmp_path / "no" / "s.rigcap"), "--serial", "/dev/null"]) == 2
+    assert "does not exist" in capsys.readouterr().err

@@ -1,15 +1,10 @@
-"""Recording the bench procedures: on the emulated rig (offline, as fast as it runs) or
-on a live rig through the host's Session.
-
-Static positions need a person (or a fixture) to turn the rig: on a live rig
-they are recorded with `rig run --record`, holding each position for a few
-seconds; the holds are found in the data. The speed sweep is automatic: the
-host commands each disc's speed (SET_SPEED) in steps and waits at each.
+"""Recording the bench procedures on the emulated rig, offline and as fast as it runs
+(a live rig: live.py). The speed steps are SET_SPEED commands the emulated nodes
+receive, recorded as UART_TX, as a live host records what it sends.
 """
 
 from __future__ import annotations
 
-import math
 import struct
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -20,7 +15,7 @@ from ..capture import CaptureWriter, Kind
 from ..emulator.config import RigConfig
 from ..emulator.motion import Motion, Static
 from ..emulator.rig import EmulatedRig, UartTiming
-from ..emulator.scenarios import DIAGONAL, SIX_POSITIONS, Positions
+from ..emulator.scenarios import DIAGONAL, SIX_POSITIONS, Positions, TableAxes
 from ..protocol.messages import Command, Opcode, decode, encode
 from ..protocol.uart import frame
 
@@ -110,30 +105,13 @@ def emulate_procedures(
     return static_path, sweep_path, rig
 
 
-def record_live_sweep(
-    session,
-    path_note: str,
-    rates: dict[int, float],
-    factors: Sequence[float] = SWEEP_FACTORS,
-    hold_s: float = 2.0,
-    settle_s: float = 2.0,
-) -> None:
-    """The speed sweep on a connected rig: SET_SPEED per node and wait, then back to each speed.
+RATE_TABLE_RATES = (2.0, -2.0, 4.0, -4.0)  # rad/s: 115 and 230 deg/s, both ways
 
-    `session` is a host Session already recording (its capture gets every byte, the
-    commands included); `rates` each node's speed now (from its STATUS)."""
-    steps, end = sweep_schedule(rates, factors, hold_s, settle_s)
-    t0 = session.now()
-    try:
-        for step in steps[: -len(rates)]:
-            while session.now() - t0 < step.t:
-                session.poll()
-            session.command(Command(step.node, Opcode.SET_SPEED, struct.pack("<f", step.rate)))
-        while session.now() - t0 < end:
-            session.poll()
-    finally:
-        for n, w in rates.items():  # leave every disc at its own speed, whatever happened
-            if math.isfinite(w):
-                session.command(Command(n, Opcode.SET_SPEED, struct.pack("<f", w)))
-    if session.capture is not None:
-        session.capture.event(session.now(), what="note", detail=f"speed sweep done: {path_note}")
+
+def emulate_rate_table(path: str | Path, cfg: RigConfig, seed: int = 0, rates: Sequence[float] = RATE_TABLE_RATES,
+                       hold_s: float = 3.0, record_truth: bool = False) -> EmulatedRig:  # fmt: skip
+    """Record the rate table about each body axis in turn (scenario ratetable-xyz) on the emulated rig."""
+    motion = TableAxes(rates, hold=hold_s, t_still=hold_s)
+    return record_emulated(path, motion, cfg, motion.duration, seed,
+                           meta={"procedure": "rate-table", "table_rates": [float(r) for r in rates]},
+                           record_truth=record_truth)  # fmt: skip

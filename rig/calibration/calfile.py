@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import math
 import tomllib
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
@@ -75,6 +76,9 @@ class CalibrationFile:
     provenance: dict[str, Any]
     path: Path | None = None
     mismatched: dict[int, str] = field(default_factory=dict)  # node -> why it was not applied
+    notes: list[str] = field(default_factory=list)  # what the fit wants a person to know (not written)
+    # told once per node when a node's serial is not the calibrated one (the CLI warns on stderr)
+    on_mismatch: Callable[[int, int, int], None] | None = field(default=None, repr=False)  # node, serials: its, file's
     _cache: dict[int, tuple[DeviceInfo, DeviceInfo, float]] = field(default_factory=dict, repr=False)
 
     def apply(self, info: DeviceInfo) -> tuple[DeviceInfo, float]:
@@ -88,7 +92,10 @@ class CalibrationFile:
         cal = self.nodes.get(info.node)
         out, factor = info, 1.0
         if cal is not None and cal.serial != info.serial:
-            self.mismatched[info.node] = f"serial {info.serial:#x}, calibrated {cal.serial:#x}"
+            why = f"serial {info.serial:#x}, calibrated {cal.serial:#x}"
+            if self.mismatched.get(info.node) != why and self.on_mismatch is not None:
+                self.on_mismatch(info.node, info.serial, cal.serial)
+            self.mismatched[info.node] = why
         elif cal is not None:
             out = cal.applied_to(info)
             factor = out.scale / info.scale

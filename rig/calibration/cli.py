@@ -1,17 +1,21 @@
-"""`rig calibrate`: bench calibration from captures of the procedures, or on the emulated rig.
+"""`rig calibrate`: bench calibration from captures of the procedures, live on a rig, or on the emulated rig.
 
-    rig calibrate --static STATIC.rigcap --sweep SWEEP.rigcap -o cal.toml [--g 9.80665]
-    rig calibrate --emulate [--config RIG.toml] [--seed N] [--dir DIR] -o cal.toml
-    rig calibrate --record-sweep SWEEP.rigcap (--serial PORT | --can I:C ...)   # live: SET_SPEED steps
-    ... [--send (--serial PORT | --can I:C ...)]   # and SET_CALIBRATION to every node calibrated
+    rig calibrate --static STATIC.rigcap --sweep SWEEP.rigcap [--rate-table TABLE.rigcap [--table-rates R,...]]
+                  -o cal.toml [--g 9.80665]
+    rig calibrate --record-static STATIC.rigcap --record-sweep SWEEP.rigcap (--serial PORT | --can I:C ...)
+                  [--hold 2] [--no-prompt] -o cal.toml [--send]      # live: prompts, SET_SPEED steps, then the fit
+    rig calibrate --emulate [--config RIG.toml] [--seed N] [--dir DIR] [--table-rates R,...] -o cal.toml
+    ... [--send (--serial PORT | --can I:C ...)]   # SET_CALIBRATION to every node calibrated, DEVICE_INFO checked
 
-Exit status 0, 2 on bad input (a missing file, a capture without a sweep, ...),
-3 when a node refuses the calibration, 4 when it does not answer.
+Exit status 0, 2 on bad input (a missing file, a capture without a sweep, a procedure
+that timed out, ...), 3 when a node refuses the calibration (or its DEVICE_INFO does not
+then report it), 4 when it does not answer.
 """
 
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 import tempfile
 from pathlib import Path
@@ -19,6 +23,17 @@ from pathlib import Path
 G_STANDARD = 9.80665  # as rig.emulator.motion.G (not imported: the parser must load light)
 SHOWN = {"radius_m": (1e3, "mm"), "mount_angle_rad": (57.29577951308232, "deg"), "tilt_rad": (57.29577951308232, "deg"),
          "delay_s": (1e3, "ms"), "scale_factor": (1.0, ""), "bias": (1.0, "m/s^2")}  # fmt: skip
+INFO_WAIT_S = 2.0  # after SET_CALIBRATION's ACK, for the DEVICE_INFO that reports it
+
+
+def _rates(text: str) -> list[float]:
+    try:
+        vals = [float(x) for x in text.split(",") if x.strip()]
+    except ValueError as e:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a list of rates R1,R2,... (rad/s)") from e
+    if not vals or not all(math.isfinite(v) and v != 0 for v in vals):
+        raise argparse.ArgumentTypeError(f"{text!r}: rates must be finite and not 0 (rest is always one)")
+    return vals
 
 
 def add_parser(subparsers) -> argparse.ArgumentParser:
@@ -26,23 +41,36 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
 
     p = subparsers.add_parser(
         "calibrate", help="bench calibration: radius, phase (mount and delay), tilt, scale, bias per disc",
-        description="Fit the static positions (each body axis up, then down, a few seconds each) and a disc "
-        "speed sweep (one orientation, gravity in every disc's plane) into a calibration file the estimator "
-        "uses (rig replay/run/report --calibration FILE). Exit status: 0 done, 2 bad input, 3 a node refused "
-        "--send, 4 no ACK.")  # fmt: skip
-    p.add_argument("--static", type=Path, help="capture of the static positions (rig run --record, turning the rig)")
-    p.add_argument("--sweep", type=Path, help="capture of the speed sweep (rig calibrate --record-sweep)")
-    p.add_argument("--emulate", action="store_true", help="record both procedures on the emulated rig, then fit")
+        description="Fit the static positions (each body axis up, then down, a few seconds each), a disc speed "
+        "sweep (one orientation, gravity in every disc's plane) and, where there is one, a rate table into a "
+        "calibration file the estimator uses (rig replay/run/report --calibration FILE). Record them live with "
+        "--record-static and --record-sweep. Exit status: 0 done, 2 bad input, 3 a node refused --send, 4 no "
+        "ACK.")  # fmt: skip
+    p.add_argument("--static", type=Path, help="capture of the static positions (--record-static, or rig run --record)")
+    p.add_argument("--sweep", type=Path, help="capture of the speed sweep (--record-sweep)")
+    p.add_argument("--rate-table", type=Path, metavar="CAPTURE",
+                   help="capture of the rig on a rate table about each body axis in turn (each axis up, at rest, "
+                   "then each rate)")  # fmt: skip
+    p.add_argument("--table-rates", type=_rates, metavar="R1,R2,...",
+                   help="the rate table's rates, rad/s, positive counterclockwise seen from above (default: the "
+                   "capture's own record of them); with --emulate: also record a rate table at these")  # fmt: skip
+    p.add_argument("--emulate", action="store_true", help="record the procedures on the emulated rig, then fit")
     p.add_argument("--config", type=Path, help="with --emulate: the rig TOML (its [disc.reported] is what the nodes "
                    "report); default: the default emulated rig")  # fmt: skip
     p.add_argument("--seed", type=int, default=0, help="with --emulate: emulator seed (default 0)")
-    p.add_argument("--dir", type=Path, help="with --emulate: keep the two captures here (default: a temporary folder)")
-    p.add_argument(
-        "--record-sweep",
-        type=Path,
-        metavar="CAPTURE",
-        help="live: step every disc's speed (SET_SPEED) and record the sweep into CAPTURE",
-    )
+    p.add_argument("--dir", type=Path, help="with --emulate: keep the captures here (default: a temporary folder)")
+    p.add_argument("--record-static", type=Path, metavar="CAPTURE",
+                   help="live: record the six static positions into CAPTURE (prompted on a terminal)")  # fmt: skip
+    p.add_argument("--record-sweep", type=Path, metavar="CAPTURE",
+                   help="live: step every disc's speed (SET_SPEED), each step held once settled, into CAPTURE")
+    p.add_argument("--hold", type=float, default=2.0, help="live: how long each position or speed is held still, s "
+                   "(default 2)")  # fmt: skip
+    p.add_argument("--timeout", type=float, default=120.0,
+                   help="live: give up on a position (all six with --no-prompt) or a speed step after this, s "
+                   "(default 120)")  # fmt: skip
+    p.add_argument("--no-prompt", action="store_true",
+                   help="live: do not ask at a terminal; take each still hold at a new position as it comes "
+                   "(a fixture, a script); the default off a terminal")  # fmt: skip
     p.add_argument("-o", "--out", type=Path, help="calibration file to write (TOML)")
     p.add_argument("--g", type=float, default=G_STANDARD, help=f"local gravity, m/s^2 (default {G_STANDARD})")
     p.add_argument("--min-hold", type=float, default=1.0, help="shortest still hold that counts, s (default 1)")
@@ -51,9 +79,9 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         action="store_true",
         help="send the result to the nodes (SET_CALIBRATION) over --serial/--can, then check DEVICE_INFO",
     )
-    p.add_argument("--serial", metavar="PORT", help="serial port of the rig (--send, --record-sweep)")
+    p.add_argument("--serial", metavar="PORT", help="serial port of the rig (--send, --record-*)")
     p.add_argument(
-        "--can", metavar="INTERFACE:CHANNEL", help="python-can interface and channel (--send, --record-sweep)"
+        "--can", metavar="INTERFACE:CHANNEL", help="python-can interface and channel (--send, --record-*)"
     )
     p.add_argument("--baud", type=int, default=3_000_000, help="serial bit rate (default 3000000)")
     _add_can(p)
@@ -67,27 +95,42 @@ def _fail(msg: str) -> int:
 
 
 def run(args) -> int:
-    from ..cli import UsageError, _writable
+    from ..cli import UsageError, _positive, _writable
     from .calfile import CalibrationFileError
     from .extract import CalibrationError
 
     try:
-        _writable(args.out, args.record_sweep)
-        if args.record_sweep:
-            return _record_sweep(args)
+        _writable(args.out, args.record_sweep, args.record_static)
+        _positive("--hold", args.hold)
+        _positive("--timeout", args.timeout)
+        if args.emulate and (args.static or args.sweep or args.rate_table or args.record_static or args.record_sweep):
+            return _fail("--emulate records its own captures: leave out --static, --sweep, --rate-table, --record-*")
+        if args.record_static and args.static or args.record_sweep and args.sweep:
+            return _fail("give each procedure once: recorded (--record-static/--record-sweep) or read "
+                         "(--static/--sweep)")  # fmt: skip
+        if args.record_static or args.record_sweep:
+            code = _record(args)
+            if code:
+                return code
+        static, sweep = args.record_static or args.static, args.record_sweep or args.sweep
         if args.emulate:
-            if args.static or args.sweep:
-                return _fail("--emulate records its own captures: leave out --static and --sweep")
             cal = _emulate(args)
         else:
-            if not (args.static and args.sweep):
-                return _fail("needs --static CAPTURE and --sweep CAPTURE (or --emulate, or --record-sweep)")
+            if not (static and sweep):
+                if args.record_static or args.record_sweep:
+                    return 0  # recorded only: the fit needs both procedures
+                return _fail("needs --static CAPTURE and --sweep CAPTURE (or --emulate, or --record-static and "
+                             "--record-sweep)")  # fmt: skip
             from .calibrate import calibrate
 
-            cal = calibrate(args.static, args.sweep, args.g, args.min_hold)
+            recorded = args.record_static or args.record_sweep  # its holds were taken at --hold
+            min_hold = min(args.min_hold, args.hold) if recorded else args.min_hold
+            cal = calibrate(static, sweep, args.g, min_hold, args.rate_table, args.table_rates)
     except (CalibrationError, CalibrationFileError, UsageError) as e:
         return _fail(str(e))
     print(summary(cal))
+    for note in cal.notes:
+        print(f"note: {note}", file=sys.stderr)
     if args.out:
         cal.write(args.out)
         print(f"calibration -> {args.out}")
@@ -106,13 +149,23 @@ def summary(cal) -> str:
         cells = "".join(f"{n.value[k] * s:>13.5g} ±{n.sigma[k] * s:<9.2g}" for k, (s, _) in SHOWN.items())
         lines.append(f"{n.node:<6}{n.axis:<5}{cells}")
     assert set(SHOWN) == set(PARAMS)
+    table = [n for n in sorted(cal.nodes.values(), key=lambda n: n.node) if "rate_scale" in n.diagnostics]
+    if table:
+        lines.append("rate table: gyro-free rate scale factor about each disc axis (estimated / true)")
+        for n in table:
+            d = n.diagnostics
+            lines.append(f"  node {n.node} axis {n.axis}: with the drawing's constants {d['rate_scale_reported']:.5f} "
+                         f"±{d['rate_scale_reported_sigma']:.1g}, with these {d['rate_scale']:.5f} "
+                         f"±{d['rate_scale_sigma']:.1g}; G k {d['ratetable_gk_m'] * 1e3:.5f} "
+                         f"±{d['ratetable_gk_sigma'] * 1e3:.1g} mm (sweep {d['sweep_gk_m'] * 1e3:.5f} "
+                         f"±{d['sweep_gk_sigma'] * 1e3:.1g})")  # fmt: skip
     return "\n".join(lines)
 
 
 def _emulate(args):
     from ..config import ConfigError, load_rig
     from ..emulator.config import default_rig
-    from .bench import emulate_procedures
+    from .bench import emulate_procedures, emulate_rate_table
     from .calibrate import calibrate
     from .extract import CalibrationError
 
@@ -120,14 +173,22 @@ def _emulate(args):
         cfg = load_rig(args.config) if args.config else default_rig()
     except ConfigError as e:
         raise CalibrationError(str(e)) from e
+
+    def record_and_fit(folder):
+        static, sweep, _ = emulate_procedures(folder, cfg, args.seed)
+        table = None
+        if args.table_rates:
+            table = Path(folder) / "ratetable.rigcap"
+            emulate_rate_table(table, cfg, args.seed + 2, args.table_rates)
+        if args.dir is not None:
+            print(f"recorded {static}, {sweep}" + (f" and {table}" if table else ""), file=sys.stderr)
+        return calibrate(static, sweep, args.g, args.min_hold, table, args.table_rates)
+
     if args.dir is not None:
         args.dir.mkdir(parents=True, exist_ok=True)
-        static, sweep, _ = emulate_procedures(args.dir, cfg, args.seed)
-        print(f"recorded {static} and {sweep}", file=sys.stderr)
-        return calibrate(static, sweep, args.g, args.min_hold)
+        return record_and_fit(args.dir)
     with tempfile.TemporaryDirectory() as tmp:
-        static, sweep, _ = emulate_procedures(tmp, cfg, args.seed)
-        return calibrate(static, sweep, args.g, args.min_hold)
+        return record_and_fit(tmp)
 
 
 def _link(args):
@@ -139,11 +200,12 @@ def _link(args):
 
 
 def _send(args, cal) -> int:
-    """SET_CALIBRATION to every calibrated node; each answers ACK then DEVICE_INFO with the values."""
+    """SET_CALIBRATION to every calibrated node; each answers ACK then DEVICE_INFO with the
+    values, which is checked."""
     from ..cli import UsageError
     from ..host import CommandNack, CommandTimeout, Session
     from ..pipeline import Pipeline
-    from ..protocol.messages import Calibration, Command, Opcode
+    from ..protocol.messages import BROADCAST_NODE, Calibration, Command, Opcode
     from .calfile import CalibrationFile
 
     try:
@@ -153,6 +215,7 @@ def _send(args, cal) -> int:
     pipeline = Pipeline()
     session = Session(link, pipeline, status_line=False, timesync=False)
     try:
+        session.send(Command(BROADCAST_NODE, Opcode.GET_INFO))  # who is there, with which serial
         end = session.now() + 1.5  # every node sends STATUS within a second: learn who is there
         while session.now() < end:
             session.poll()
@@ -167,8 +230,19 @@ def _send(args, cal) -> int:
             why = c.problem()
             if why:
                 return _fail(f"node {n.node}: {why}: not sent")
-            session.command(Command(n.node, Opcode.SET_CALIBRATION, c.pack()))
-            print(f"node {n.node}: SET_CALIBRATION acknowledged")
+            before = st.info
+            session.set_calibration(n.node, c)
+            sent = Calibration.unpack(c.pack())  # what went on the wire (f32)
+            end = session.now() + INFO_WAIT_S
+            while session.now() < end and (st.info is before or _differs(Calibration.of(st.info), sent)):
+                session.poll()
+            wrong = _differs(Calibration.of(st.info), sent)
+            if st.info is before or wrong:
+                print(f"rig calibrate: node {n.node} acknowledged SET_CALIBRATION but its DEVICE_INFO "
+                      + (f"reports {wrong}" if st.info is not before else f"did not come within {INFO_WAIT_S:g} s"),
+                      file=sys.stderr)  # fmt: skip
+                return 3
+            print(f"node {n.node}: SET_CALIBRATION acknowledged; DEVICE_INFO reports it")
     except CommandTimeout as e:
         print(f"rig calibrate: {e} ({where})", file=sys.stderr)
         return 4
@@ -176,42 +250,72 @@ def _send(args, cal) -> int:
         print(f"rig calibrate: NACK: {e}", file=sys.stderr)
         return 3
     finally:
-        link.close()
+        session.close()
     return 0
 
 
-def _record_sweep(args) -> int:
+def _differs(got, want) -> str:
+    """The first field of `got` that is not `want`'s (f32 on the wire), as 'name X (sent Y)'; '' if none."""
+    for name in ("radius_m", "mount_angle_rad", "tilt_rad", "filter_delay_s", "encoder_latency_s", "scale"):
+        a, b = getattr(got, name), getattr(want, name)
+        if not math.isclose(a, b, rel_tol=1e-6, abs_tol=1e-12):
+            return f"{name} {a!r} (sent {b!r})"
+    return ""
+
+
+def _record(args) -> int:
+    """The live procedures: the static positions, then the speed sweep (either or both)."""
     from .. import __version__
     from ..capture import CaptureWriter
     from ..cli import UsageError
     from ..host import CommandError, Session
     from ..pipeline import Pipeline
-    from .bench import record_live_sweep
+    from ..protocol.messages import BROADCAST_NODE, Command, Opcode
+    from .bench import SWEEP_FACTORS
+    from .live import SampleMonitor, record_static, record_sweep, tty_prompt, wait_sweep_orientation
 
     try:
         link, where = _link(args)
     except UsageError as e:
         return _fail(str(e))
-    pipeline = Pipeline()
-    with CaptureWriter(args.record_sweep, {"rig": __version__, "source": "calibrate --record-sweep",
-                                           "link": link.kind, "where": where, "baud": args.baud}) as cap:  # fmt: skip
-        session = Session(link, pipeline, cap)
-        try:
-            session.start_streaming()
-            end = session.now() + 1.5
-            while session.now() < end:
-                session.poll()
-            rates = {n: st.status.disc_rate for n, st in pipeline.tracker.nodes.items() if st.status is not None}
-            if len(rates) < 3:
-                return _fail(f"{len(rates)} nodes answered on {where}; the sweep needs all three discs")
-            print(f"sweeping {', '.join(f'node {n} from {w:.0f} rad/s' for n, w in sorted(rates.items()))}; keep "
-                  "the rig still", file=sys.stderr)  # fmt: skip
-            record_live_sweep(session, str(args.record_sweep), rates)
-        except CommandError as e:
-            return _fail(f"{where}: {e}")
-        finally:
-            link.close()
-    print(f"speed sweep -> {args.record_sweep}")
+    monitor = SampleMonitor()
+    pipeline = Pipeline(estimator=monitor, keep_estimates=False)  # type: ignore[arg-type]
+    session = Session(link, pipeline, status_line=False)
+    interactive = not args.no_prompt and sys.stdin.isatty()
+    meta = {"rig": __version__, "link": link.kind, "where": where, "baud": args.baud}
+    try:
+        session.start_streaming()
+        end = session.now() + 1.5
+        while session.now() < end:
+            session.poll()
+        rates = {n: st.status.disc_rate for n, st in pipeline.tracker.nodes.items() if st.status is not None}
+        if len(rates) < 3:
+            return _fail(f"{len(rates)} nodes answered on {where}; the procedures need all three discs")
+        ask = tty_prompt(session) if interactive else None
+        if args.record_static:
+            with CaptureWriter(args.record_static, {**meta, "source": "calibrate --record-static",
+                                                    "procedure": "six-position"}) as cap:  # fmt: skip
+                session.capture = cap
+                session.send(Command(BROADCAST_NODE, Opcode.GET_INFO))  # the capture starts with the constants
+                record_static(session, monitor, args.hold, args.timeout, ask)
+                session.capture = None
+            print(f"static positions -> {args.record_static}")
+        if args.record_sweep:
+            wait_sweep_orientation(session, monitor, args.hold, args.timeout, ask)
+            with CaptureWriter(args.record_sweep, {**meta, "source": "calibrate --record-sweep",
+                                                   "procedure": "speed-sweep"}) as cap:  # fmt: skip
+                session.capture = cap
+                session.send(Command(BROADCAST_NODE, Opcode.GET_INFO))
+                print(f"sweeping {', '.join(f'node {n} from {w:.0f} rad/s' for n, w in sorted(rates.items()))}; keep "
+                      "the rig still", file=sys.stderr)  # fmt: skip
+                record_sweep(session, monitor, rates, SWEEP_FACTORS, args.hold, args.timeout)
+                session.capture = None
+            print(f"speed sweep -> {args.record_sweep}")
+    except CommandError as e:
+        return _fail(f"{where}: {e}")
+    finally:
+        session.capture = None
+        session.close()
     return 0
 
 
@@ -247,11 +351,15 @@ def calibration_for(args):
     if path is None:
         return None
     try:
-        return read(path)
+        cal = read(path)
     except CalibrationFileError as e:
         raise UsageError(str(e)) from e
+    cal.on_mismatch = lambda node, serial, calibrated: warn_mismatched(cal, node, serial, calibrated)
+    return cal
 
 
-def warn_mismatched(cal) -> None:
-    for node, why in sorted(getattr(cal, "mismatched", {}).items()):
-        print(f"warning: calibration not applied to node {node}: {why}", file=sys.stderr)
+def warn_mismatched(cal, node: int, serial: int, calibrated: int) -> None:
+    """A node whose serial is not the one the file calibrated (another disc on that node id):
+    it keeps its own constants, and the person running it is told, once, as soon as it shows."""
+    print(f"warning: calibration {cal.path} not applied to node {node}: the node is serial {serial:#x}, the file "
+          f"calibrated serial {calibrated:#x}; it keeps its own DEVICE_INFO constants", file=sys.stderr)  # fmt: skip

@@ -114,22 +114,31 @@ def read_capture(path: str | Path) -> Capture:
                                        "the capture; record each procedure with one set of constants")  # fmt: skip
         if len({p.segment for p in parts}) > 1:
             raise CalibrationError(f"{path}: node {node} restarted during the capture; record the procedure again")
-        t = np.concatenate([p.t for p in parts])
-        t_dev = np.concatenate([p.t_dev for p in parts])
-        angle = np.concatenate([p.angle for p in parts])
-        a = np.concatenate([p.accel for p in parts])
-        bad = np.concatenate([p.bad for p in parts])
-        if len(t) < 64 or not np.all(np.isfinite(t)) or np.any(np.diff(t_dev) <= 0):
+        disc = disc_samples(info, parts)
+        if disc is None:
             continue
-        rate = _rough_rate(t_dev, angle)
-        phase = unwrap(angle, t_dev, rate_hint=rate)
         if info.disc_axis in cap.discs:
             raise CalibrationError(f"{path}: nodes {cap.discs[info.disc_axis].node} and {node} both spin about "
                                    f"{info.axis_name}")  # fmt: skip
-        cap.discs[info.disc_axis] = DiscSamples(node, info, t, t_dev, phase, a, bad)
+        cap.discs[info.disc_axis] = disc
     if not cap.discs:
         raise CalibrationError(f"{path}: no samples with DEVICE_INFO in this capture")
     return cap
+
+
+def disc_samples(info: DeviceInfo, parts: list[NodeSamples]) -> DiscSamples | None:
+    """One node's tracked samples (one segment) as a DiscSamples; None when too few or unusable."""
+    if not parts:
+        return None
+    t = np.concatenate([p.t for p in parts])
+    t_dev = np.concatenate([p.t_dev for p in parts])
+    angle = np.concatenate([p.angle for p in parts])
+    a = np.concatenate([p.accel for p in parts])
+    bad = np.concatenate([p.bad for p in parts])
+    if len(t) < 64 or not np.all(np.isfinite(t)) or np.any(np.diff(t_dev) <= 0):
+        return None
+    phase = unwrap(angle, t_dev, rate_hint=_rough_rate(t_dev, angle))
+    return DiscSamples(info.node, info, t, t_dev, phase, a, bad)
 
 
 def _rough_rate(t: np.ndarray, angle: np.ndarray) -> float | None:

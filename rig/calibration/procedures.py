@@ -44,7 +44,7 @@ import numpy as np
 from ..estimator.online import IN_PLANE
 from ..protocol.messages import DeviceInfo
 from .extract import CalibrationError, Capture
-from .segments import Windows, find_holds, window_terms
+from .segments import STEADY_DC, Windows, find_holds, window_terms
 
 G_STANDARD = 9.80665
 AXIS = "XYZ"
@@ -111,7 +111,7 @@ def _need(cap: Capture) -> None:
         raise CalibrationError(f"{cap.path}: no samples from the disc about {', '.join(missing)}")
 
 
-def _rough_body_f(cap: Capture, wins: dict[int, Windows], h: int) -> np.ndarray:
+def rough_body_f(cap: Capture, wins: dict[int, Windows], h: int) -> np.ndarray:
     """The body's specific force during hold h from the reported constants (to tell positions apart)."""
     parts: list[list[float]] = [[], [], []]
     for axis, w in wins.items():
@@ -142,9 +142,9 @@ def _windows(cap: Capture, min_hold_s: float) -> tuple[list, dict[int, Windows]]
 def speed_sweep(cap: Capture, min_hold_s: float = 1.0) -> dict[int, SweepResult]:
     """Fit the sweep of each disc (see the module docstring). Keyed by disc axis."""
     holds, wins = _windows(cap, min_hold_s)
-    f_ref = _rough_body_f(cap, wins, 0)
+    f_ref = rough_body_f(cap, wins, 0)
     for h in range(1, len(holds)):
-        f = _rough_body_f(cap, wins, h)
+        f = rough_body_f(cap, wins, h)
         ang = math.degrees(math.acos(np.clip(np.dot(f, f_ref) / (np.linalg.norm(f) * np.linalg.norm(f_ref)), -1, 1)))
         if ang > 5.0:
             raise CalibrationError(f"{cap.path}: the body turned by {ang:.0f} deg during the speed sweep (hold at "
@@ -208,6 +208,19 @@ def _levels(rate: np.ndarray, tol: float = 0.02) -> list[float]:
 
 
 POSITION_NAMES = ("+X", "-X", "+Y", "-Y", "+Z", "-Z")
+KNOWN_UP = np.vstack([np.eye(3), -np.eye(3)])[[0, 3, 1, 4, 2, 5]]  # the specific force of each, in g
+
+
+def label_position(f: np.ndarray, g: float = G_STANDARD) -> int:
+    """Which of the six positions (index into POSITION_NAMES) a still body's specific force f
+    is, within POSITION_TOLERANCE_DEG and 20 % of g; -1 for none."""
+    if not np.all(np.isfinite(f)) or not np.linalg.norm(f) > 0:
+        return -1
+    cosang = KNOWN_UP @ f / np.linalg.norm(f)
+    j = int(np.argmax(cosang))
+    if cosang[j] >= math.cos(math.radians(POSITION_TOLERANCE_DEG)) and abs(np.linalg.norm(f) / g - 1) < 0.2:
+        return j
+    return -1
 
 
 def static_positions(
@@ -215,16 +228,8 @@ def static_positions(
 ) -> dict[int, StaticResult]:
     """Fit the static positions of each disc (module docstring); needs the sweep's G k."""
     holds, wins = _windows(cap, min_hold_s)
-    known = np.vstack([np.eye(3), -np.eye(3)])[[0, 3, 1, 4, 2, 5]] * g  # +X, -X, +Y, -Y, +Z, -Z
-    label = np.full(len(holds), -1)
-    for h in range(len(holds)):
-        f = _rough_body_f(cap, wins, h)
-        if not np.all(np.isfinite(f)):
-            continue
-        cosang = known @ f / (g * np.linalg.norm(f))
-        j = int(np.argmax(cosang))
-        if cosang[j] >= math.cos(math.radians(POSITION_TOLERANCE_DEG)) and abs(np.linalg.norm(f) / g - 1) < 0.2:
-            label[h] = j
+    known = KNOWN_UP * g
+    label = np.array([label_position(rough_body_f(cap, wins, h), g) for h in range(len(holds))], dtype=np.int64)
     seen = {POSITION_NAMES[j] for j in label if j >= 0}
     missing = [n for n in POSITION_NAMES if n not in seen]
     if missing:
@@ -320,4 +325,129 @@ def combine(
         }
         out[axis] = DiscCalibration(info.node, AXIS[axis], info.serial, dict(zip(PARAMS, map(float, v), strict=True)),
                                     dict(zip(PARAMS, map(float, sig), strict=True)), diag)  # fmt: skip
+    return out
+
+
+# ------------------------------------------------------------------ rate table
+
+MIN_TABLE_RATES = 2  # turning rates (besides rest) per disc
+TABLE_STEADY_F = 0.1  # m/s^2: in-plane steadiness on the table (the DC term is what must hold still)
+
+
+@dataclass
+class RateTableResult:
+    """Per disc, from turning the body about the disc's own axis at known rates W.
+
+    With the disc at speed w relative to the body, the body turning at W about the
+    disc axis, the sensor sees the disc's absolute rate w + W:
+
+        DC = c - G k (w + W)^2        (c: bias and the tilt's share of gravity, constant)
+
+    so DC against (w + W)^2 gives G k at the working speed, from the 2 k w W term the
+    host's gyro-free rate inverts (the sweep gets G k from w^2 at several speeds)."""
+
+    node: int
+    gk: float  # G k, m (in the reported LSB)
+    gk_sigma: float
+    rates: list[float]  # the body rates matched, rad/s (0 first)
+    holds: int
+    chi2: float
+    # per hold: body rate, mean DC (reported units), its variance, mean disc rate
+    w_body: np.ndarray = field(repr=False, default_factory=lambda: np.zeros(0))
+    dc: np.ndarray = field(repr=False, default_factory=lambda: np.zeros(0))
+    var_dc: np.ndarray = field(repr=False, default_factory=lambda: np.zeros(0))
+    w_disc: np.ndarray = field(repr=False, default_factory=lambda: np.zeros(0))
+    mounting: np.ndarray = field(repr=False, default_factory=lambda: np.zeros(0, dtype=np.int64))  # 0 up, 1 down
+
+    def host_rate_scale(self, gain: float, k: float) -> tuple[float, float]:
+        """The gyro-free rate's scale factor (estimated / true, and its sigma) of a host using
+        effective radius k on accelerations divided by `gain`: its rest calibration at W = 0,
+        then W = sqrt((b - DC) / k) - w at every rate, fitted against the true W."""
+        dc = self.dc / gain
+        w_host = np.full(len(dc), np.nan)
+        var = np.full(len(dc), np.nan)
+        for m in np.unique(self.mounting):  # a rest calibration per mounting
+            mine = self.mounting == m
+            rest = np.flatnonzero(mine & (self.w_body == 0.0))
+            if len(rest) == 0:
+                continue
+            i0 = int(rest[0])
+            b = dc[i0] + k * self.w_disc[i0] ** 2
+            w_host[mine] = np.sqrt(np.maximum(b - dc[mine], 0.0) / k) - self.w_disc[mine]
+            rate = (self.w_disc + self.w_body)[mine]
+            var[mine] = (self.var_dc[mine] + self.var_dc[i0]) / gain**2 / (2 * k * rate) ** 2
+        use = (self.w_body != 0.0) & np.isfinite(w_host)
+        fit = wls(self.w_body[use, None], w_host[use], var[use])
+        return float(fit.p[0]), float(math.sqrt(fit.cov[0, 0]))
+
+
+def _match_rates(dc: np.ndarray, w: np.ndarray, k: float, known: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Body rate of each hold from its DC term against the hold with the largest DC (the
+    lowest rate), trying each known rate for that one: (matched rate per hold, NaN where
+    none; the rough rates). k: the reported effective radius (a few % off is fine)."""
+    ref = int(np.argmax(dc))
+    best: tuple[int, float, np.ndarray, np.ndarray] | None = None
+    for s0 in known:
+        base = (w[ref] + s0) ** 2
+        rough = np.sqrt(np.maximum((dc[ref] - dc) / k + base, 0.0)) - w
+        near = known[np.argmin(np.abs(rough[:, None] - known[None, :]), axis=1)]
+        ok = np.abs(rough - near) <= 0.05 + 0.08 * np.abs(near - s0)  # k a few % off: that much of the difference
+        score = (int(ok.sum()), -float(np.sum((rough - near)[ok] ** 2)))
+        if best is None or score > best[:2]:
+            best = (*score, np.where(ok, near, np.nan), rough)
+    assert best is not None
+    return best[2], best[3]
+
+
+def rate_table(cap: Capture, table_rates, min_hold_s: float = 1.0) -> dict[int, RateTableResult]:
+    """Fit the rate-table capture (see RateTableResult), keyed by disc axis.
+
+    `table_rates`: the table's rates, rad/s, positive counterclockwise seen from above (right
+    handed about the up axis); at rest (0) is always one. The rig is mounted with a body axis
+    up (or down) at a time; holds are found in the data and matched to the known rates."""
+    _need(cap)
+    holds = find_holds(cap, min_hold_s, steady_dc=STEADY_DC, steady_f=TABLE_STEADY_F)
+    if not holds:
+        raise CalibrationError(f"{cap.path}: no hold of {min_hold_s:g} s or more with the table at a steady rate "
+                               "and the discs at a steady speed")  # fmt: skip
+    wins = {axis: window_terms(d, holds) for axis, d in cap.discs.items()}
+    up = np.array([label_position(rough_body_f(cap, wins, h)) for h in range(len(holds))], dtype=np.int64)
+    known_table = np.unique(np.concatenate([[0.0], np.asarray(table_rates, dtype=np.float64)]))
+    out = {}
+    for axis, w in wins.items():
+        d = cap.discs[axis]
+        mine = np.flatnonzero(up // 2 == axis)
+        hold_ids = np.flatnonzero(np.isin(w.hold, mine))
+        if len(hold_ids) == 0:
+            raise CalibrationError(f"{cap.path}: no hold with the body's {AXIS[axis]} axis up or down (the table "
+                                   f"turning about node {d.node}'s disc axis); mount the rig that way too")  # fmt: skip
+        v_h, dc_h, rate_h = per_hold(w.hold[hold_ids], w.var_dc[hold_ids], w.dc[hold_ids], w.rate[hold_ids])
+        ids = np.unique(w.hold[hold_ids])
+        mount = up[ids] % 2  # 0: the axis up, 1: down (the tilt's share of gravity changes sign)
+        # the body's rate about the disc axis: a table rate, signed by the mounting (-X up: about -X)
+        known = np.unique(np.concatenate([known_table, -known_table]))
+        body, rough = np.full(len(ids), np.nan), np.full(len(ids), np.nan)
+        for m in np.unique(mount):
+            sel = mount == m
+            body[sel], rough[sel] = _match_rates(dc_h[sel], rate_h[sel], d.info.radius_m, known)
+        if np.any(np.isnan(body)):
+            i = int(np.flatnonzero(np.isnan(body))[0])
+            raise CalibrationError(
+                f"{cap.path}: node {d.node} (disc {AXIS[axis]}): the hold at t={holds[ids[i]].t0:.1f} s turns at "
+                f"about {rough[i]:+.2f} rad/s about the disc axis, none of the table rates "
+                f"{', '.join(f'{x:g}' for x in known_table)} rad/s")  # fmt: skip
+        body = body + 0.0  # no -0.0
+        levels = sorted(set(body.tolist()))
+        if 0.0 not in levels or len(levels) - 1 < MIN_TABLE_RATES:
+            raise CalibrationError(
+                f"{cap.path}: node {d.node} (disc {AXIS[axis]}) has holds at {', '.join(f'{x:g}' for x in levels)} "
+                f"rad/s about its axis: needs the table at rest and {MIN_TABLE_RATES} or more rates")  # fmt: skip
+        # per window: its own disc rate with its hold's body rate; one constant per mounting
+        at = np.searchsorted(ids, w.hold[hold_ids])
+        x = (w.rate[hold_ids] + body[at]) ** 2
+        v, dc_m, x_m = per_hold(w.hold[hold_ids], w.var_dc[hold_ids], w.dc[hold_ids], x)
+        consts = [(mount == m).astype(np.float64) for m in np.unique(mount)]
+        fit = wls(np.column_stack([*consts, -x_m]), dc_m, v)
+        out[axis] = RateTableResult(d.node, float(fit.p[-1]), float(math.sqrt(fit.cov[-1, -1])), levels, len(ids),
+                                    fit.chi2_dof, body, dc_h, v_h, rate_h, mount)  # fmt: skip
     return out

@@ -27,6 +27,8 @@ STEADY_F = 0.01  # m/s^2: largest change of an in-plane term over LOOK_S in a ho
 # a turn of the body shows in the plane of two discs at least)
 STEADY_W = 0.002  # largest relative change of a disc rate over LOOK_S in a hold (a speed still
 # settling a little is fine: every window pairs its own DC term with its own rate)
+STEADY_DC = 0.03  # m/s^2: the same for the DC term, where asked (the coarse DC term is noisier;
+# 0.03 is a table rate change of 0.03 rad/s at 100 rad/s and 5 mm)
 EDGE_S = 0.1  # trimmed from each end of a hold
 WINDOW_TURNS = 4.0  # turns per fitted window inside a hold
 MIN_RATE = 10.0  # rad/s: a disc slower than this is not spinning
@@ -53,14 +55,24 @@ class Hold:
     t1: float
 
 
-def _coarse(d: DiscSamples, t_grid: np.ndarray):
-    ls = least_squares(d.t, d.phase, d.a, d.bad, t_grid, COARSE_TURNS, model="trend",
+def _coarse(d: DiscSamples, t_grid: np.ndarray, dc: bool = False):
+    # Fitted in the node's own clock at the grid's host times: a live host's clock map
+    # corrects itself in small steps, which would read as rate changes and gaps.
+    t_dev = np.interp(t_grid, d.t, d.t_dev, left=np.nan, right=np.nan)
+    ls = least_squares(d.t_dev, d.phase, d.a, d.bad, t_dev, COARSE_TURNS, model="trend",
                        max_gap_s=3.0 / d.info.odr_hz)  # fmt: skip
-    return np.column_stack([ls.f1, ls.f2]), ls.rate
+    return np.column_stack([ls.f1, ls.f2, *([ls.dc] if dc else [])]), ls.rate
 
 
-def find_holds(cap: Capture, min_hold_s: float = 1.0) -> list[Hold]:
-    """Time spans where every disc's terms and rate stay put for at least min_hold_s."""
+def find_holds(cap: Capture, min_hold_s: float = 1.0, steady_dc: float | None = None,
+               steady_f: float = STEADY_F) -> list[Hold]:  # fmt: skip
+    """Time spans where every disc's terms and rate stay put for at least min_hold_s.
+
+    `steady_dc`: the DC term too, within this (m/s^2 over LOOK_S). A rate table turning the
+    body about a disc's axis moves only that disc's DC term (2 k w W); a speed sweep moves it
+    with the speed, which STEADY_W already follows, so the other procedures leave it out.
+    (On a turning table the other discs' in-plane terms carry a little of their twice-a-turn
+    W^2 term: the rate table judges them with a wider `steady_f`.)"""
     t_lo = max(float(d.t[0]) for d in cap.discs.values())
     t_hi = min(float(d.t[-1]) for d in cap.discs.values())
     if t_hi - t_lo < min_hold_s:
@@ -69,13 +81,16 @@ def find_holds(cap: Capture, min_hold_s: float = 1.0) -> list[Hold]:
     lag = max(int(round(LOOK_S / GRID_S)), 1)
     steady = np.ones(len(t_grid), dtype=bool)
     for d in cap.discs.values():
-        terms, rate = _coarse(d, t_grid)
+        terms, rate = _coarse(d, t_grid, steady_dc is not None)
         ok = np.all(np.isfinite(terms), axis=1) & np.isfinite(rate) & (rate >= MIN_RATE)
         moved = np.zeros(len(t_grid), dtype=bool)
         if len(t_grid) > lag:
-            df = np.max(np.abs(terms[lag:] - terms[:-lag]), axis=1)
+            step = np.abs(terms[lag:] - terms[:-lag])
+            still = np.max(step[:, :2], axis=1) <= steady_f
+            if steady_dc is not None:
+                still &= step[:, 2] <= steady_dc
             dw = np.abs(rate[lag:] - rate[:-lag])
-            change = ~((df <= STEADY_F) & (dw <= STEADY_W * rate[lag:]))  # NaN counts as a change
+            change = ~(still & (dw <= STEADY_W * rate[lag:]))  # NaN counts as a change
             moved[lag:] |= change  # a change over [i - lag, i] marks both ends
             moved[:-lag] |= change
         steady &= ok & ~moved

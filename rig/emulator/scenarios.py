@@ -266,3 +266,60 @@ SCENARIOS["six-position"] = Scenario(_six_position, "bench calibration: at rest 
                                      "down; six-position:HOLD[,MOVE] (s, default 2,1)")
 SCENARIOS["diagonal"] = Scenario(lambda _: Static(*DIAGONAL), "at rest with gravity along the body diagonal "
                                  "(every disc sees it in its plane): where `rig calibrate` sweeps the disc speed")
+
+
+class TableAxes(Motion):
+    """A vertical-axis rate table turned about each body axis in turn: the rig mounted with
+    +X up (gravity along +X in the body: the table turns about body X), then +Y, then +Z.
+    On each, at rest for `t_still`, then each table rate in turn for `hold` s (smooth
+    `ramp` s transitions), back to rest; between mountings, `move` s to turn the rig
+    (table stopped). Gravity stays put in the body while the table turns."""
+
+    def __init__(self, rates, hold: float = 3.0, t_still: float = 2.0, move: float = 1.5, ramp: float = 1.0,
+                 axes=(0, 1, 2)):  # fmt: skip
+        self.rates, self.hold, self.t_still, self.move, self.ramp = list(rates), hold, t_still, move, ramp
+        self.axes = tuple(axes)
+        self.span = t_still + len(self.rates) * hold + ramp  # one mounting, from rest to rest
+        self.starts = [i * (self.span + move) for i in range(len(self.axes))]
+        self.duration = self.starts[-1] + self.span + t_still
+
+    def table_rate(self, t: np.ndarray) -> np.ndarray:
+        """The table's rate at time t from the start of one mounting."""
+        levels = [0.0, *self.rates, 0.0]
+        w = np.zeros(len(t))
+        for i in range(1, len(levels)):
+            x = np.clip((t - self.t_still - (i - 1) * self.hold) / self.ramp, 0.0, 1.0)
+            w += (levels[i] - levels[i - 1]) * (x - np.sin(2 * np.pi * x) / (2 * np.pi))
+        return w
+
+    def state(self, t):
+        t = np.asarray(t, dtype=np.float64)
+        f, w = np.zeros((len(t), 3)), np.zeros((len(t), 3))
+        first = self.axes[0]
+        f[:, first] = 9.80665
+        for i, a in enumerate(self.axes):
+            s0 = self.starts[i]
+            on = (t >= s0) & (t < s0 + self.span) if i + 1 < len(self.axes) else t >= s0
+            f[on] = 0.0
+            f[on, a] = 9.80665
+            w[on, a] = self.table_rate(t[on] - s0)
+            if i + 1 < len(self.axes):  # turn the rig: gravity from body a to body b
+                b = self.axes[i + 1]
+                mv = (t >= s0 + self.span) & (t < self.starts[i + 1])
+                x = (t[mv] - s0 - self.span) / self.move
+                phi = 0.5 * np.pi * (x - np.sin(2 * np.pi * x) / (2 * np.pi))
+                phid = 0.5 * np.pi / self.move * (1 - np.cos(2 * np.pi * x))
+                f[mv] = 0.0
+                f[mv, a], f[mv, b] = 9.80665 * np.cos(phi), 9.80665 * np.sin(phi)
+                w[mv] = -phid[:, None] * np.cross(np.eye(3)[a], np.eye(3)[b])[None, :]  # df/dt = -w x f
+        return f, w
+
+
+def _table_axes(arg: str) -> Motion:
+    rates = _floats(arg or "2,-2,4,-4", "ratetable-xyz:RATE[,RATE...]", 1, 16)
+    return TableAxes(rates)
+
+
+SCENARIOS["ratetable-xyz"] = Scenario(_table_axes, "a vertical-axis rate table about each body axis in turn (+X, "
+                                      "+Y, +Z up): ratetable-xyz:RATE[,RATE...] (rad/s, 3 s each, 2 s at rest "
+                                      "first; `rig calibrate --rate-table`)")
