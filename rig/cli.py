@@ -90,10 +90,15 @@ def _rerun_sink(args, default_rrd: str | None = None):
     return RerunSink(save=rrd) if rrd else None
 
 
-def _write_outputs(args, pipeline) -> dict:
+def _write_outputs(args, pipeline, session=None, **extra) -> dict:
+    """The estimates CSV and the summary JSON; a live run's summary has the session's own
+    account under "session" (link and port gaps, receive-queue overruns, CAN controller)."""
     from .pipeline import write_estimates_csv
 
     summary = pipeline.summary()
+    if session is not None:
+        summary["session"] = session.summary()
+    summary.update(extra)
     if getattr(args, "estimates", None):
         write_estimates_csv(args.estimates, pipeline.estimates(), args.method)
     if getattr(args, "summary", None):
@@ -127,13 +132,16 @@ def cmd_simulate(args) -> int:
     motion, cfg = _motion_and_rig(args)
     if args.duration > (motion.duration or float("inf")) + 1e-9:
         print(f"note: the motion ends at {motion.duration} s; its last state is held", file=sys.stderr)
-    res = simulate(motion, cfg, args.duration, args.seed, capture=args.out, raw_uart=args.raw_uart,
-                   meta={"scenario": args.scenario,
-                         "trajectory": str(args.trajectory) if args.trajectory else None})  # fmt: skip
+    meta = {"scenario": args.scenario, "trajectory": str(args.trajectory) if args.trajectory else None}
+    if args.trajectory:  # the run's identity (run_id) covers the trajectory's content, not only its name
+        import hashlib
+
+        meta["trajectory_sha256"] = hashlib.sha256(Path(args.trajectory).read_bytes()).hexdigest()
+    res = simulate(motion, cfg, args.duration, args.seed, capture=args.out, raw_uart=args.raw_uart, meta=meta)
     if args.truth:
         res.truth.write_csv(args.truth)
     print(f"{res.messages} messages, {res.wire_bytes} UART bytes, {len(res.truth.t)} samples"
-          f" -> {args.out}" + (f", truth {args.truth}" if args.truth else ""))  # fmt: skip
+          f" -> {args.out}" + (f", truth {args.truth}" if args.truth else "") + f" (run {res.run_id})")  # fmt: skip
     return 0
 
 
@@ -186,16 +194,34 @@ def _replay_can_log(pipeline, path: Path, start: float) -> int:
     return 0
 
 
+def _live_view_of(records: list) -> tuple[list, dict]:
+    """What the live run processed (without what its receive queue dropped: rig.host.live_view),
+    and an account of the difference: overrun episodes, and the bytes and CAN frames dropped."""
+    from .capture import Kind
+    from .host import live_view
+
+    kept = list(live_view(records))
+    seen = {id(r) for r in kept}
+    dropped = [r for r in records if id(r) not in seen]
+    overruns = sum(1 for r in records if r.kind == Kind.EVENT and b'"rx_overrun"' in r.payload)
+    return kept, {"overruns": overruns, "records": len(dropped),
+                  "bytes": sum(len(r.payload) for r in dropped if r.kind == Kind.UART_RX),
+                  "can_frames": sum(1 for r in dropped if r.kind == Kind.CAN_RX)}  # fmt: skip
+
+
 def cmd_replay(args) -> int:
     from .capture import CaptureError, CaptureReader
     from .pipeline import Pipeline, replay_records
 
     if sum(bool(x) for x in (args.capture, args.raw_uart, args.can_log)) != 1:
         raise UsageError("replay needs one of: a CAPTURE, --raw-uart FILE, --can-log FILE")
+    if args.as_live and not args.capture:
+        raise UsageError("--as-live needs a CAPTURE (only a capture records what the live run's queue dropped)")
     _writable(args.estimates, args.summary, args.rrd)
     pipeline = Pipeline(rerun=_rerun_sink(args), calibration=calibration_for(args))
     start = time.monotonic()
     damaged = ""
+    not_live: dict = {}  # a capture's: what the live run did not process (its receive-queue overruns)
     try:
         if args.can_log:
             tail = _replay_can_log(pipeline, Path(args.can_log), start)
@@ -223,12 +249,22 @@ def cmd_replay(args) -> int:
                 records.extend(reader)
             except CaptureError as e:  # damaged in the middle: what came before it still counts
                 damaged = f"{e}; replayed the {len(records)} records before it"
+            live, not_live = _live_view_of(records)
+            if args.as_live:
+                records = live
             replay_records(pipeline, records, lambda i: _progress(i, len(records), start))
             tail = reader.truncated_tail
     finally:
         pipeline.finish()
-    summary = _write_outputs(args, pipeline)
+    # A capture's replay says what it fed: everything, or only what the live run processed.
+    extra = {"replay": {"as_live": args.as_live, "not_processed_live": not_live}} if args.capture else {}
+    summary = _write_outputs(args, pipeline, **extra)
     _print_link_summary(summary)
+    if args.capture and not_live["overruns"] and not args.as_live:
+        what = f"{not_live['bytes']} bytes" if not_live["bytes"] else f"{not_live['can_frames']} CAN frames"
+        print(f"note: the capture has {not_live['overruns']} receive-queue overrun(s): the live run did not "
+              f"process {what} that this replay includes, so it replays more than the live run had; "
+              "--as-live replays exactly what the live run processed", file=sys.stderr)  # fmt: skip
     if tail:
         print(f"note: the capture ends in a torn record ({tail} bytes ignored)", file=sys.stderr)
     if pipeline.unaligned_time:
@@ -352,7 +388,7 @@ def cmd_run(args) -> int:
         if capture is not None:
             capture.close()
         pipeline.finish()
-    summary = _write_outputs(args, pipeline)
+    summary = _write_outputs(args, pipeline, session)
     _print_link_summary(summary)
     for line in session.report():
         print(line, file=sys.stderr)
@@ -403,8 +439,10 @@ def cmd_report(args) -> int:
         rep, text = report(args.capture, args.truth, args.plots, est, calibration_for(args))
     except UnicodeDecodeError as e:
         raise UsageError(f"{args.truth}: not a truth CSV (binary data)") from e
-    except ValueError as e:
+    except ValueError as e:  # incl. a truth file of another run (rig.report.TruthMismatch)
         raise UsageError(str(e)) from e
+    for warning in rep.get("warnings", []):
+        print(f"rig report: warning: {warning}", file=sys.stderr)
     print(text)
     if args.json:
         _dump_json(args.json, rep)
@@ -426,7 +464,7 @@ def cmd_emulate(args) -> int:
     if args.link == "virtual":
         raise UsageError("--link virtual lives inside one process: use `rig run --emulate ... --link virtual`")
     try:
-        emulated = links.start(args.link, rig, fd=args.fd or None)
+        emulated = links.start(args.link, rig, fd=args.fd)
     except ValueError as e:
         raise UsageError(str(e)) from e
     c = emulated.connect
@@ -473,6 +511,8 @@ def _ctl_calibration(args):
     missing = [f"--{k.replace('_', '-')}" for k in CAL_OPTIONS if k not in given]
     if missing:
         raise UsageError(f"set-cal needs {', '.join(missing)}")
+    if args.node is None:  # the constants are one disc's: never broadcast them by default
+        raise UsageError("set-cal needs --node N (each disc has its own calibration)")
     return Calibration(**given)
 
 
@@ -597,12 +637,13 @@ def _add_outputs(p: argparse.ArgumentParser) -> None:
     p.add_argument("--estimates", help="write estimates CSV (t,fx,fy,fz,wx,wy,wz,valid,...)")
     p.add_argument("--method", choices=("ls", "four-point"), default="ls",
                    help="estimate in the first columns of --estimates (default ls)")
-    p.add_argument("--summary", help="write the decoder's summary JSON")
+    p.add_argument("--summary", help="write the run's summary JSON (decoder, nodes; rig run: the session's link too)")
 
 
 def build_parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="rig", description="Bench software for a gyro-free IMU made of three "
-                                "spinning discs: simulate, replay, report, run, ctl, emulate, screenshot.")  # fmt: skip
+                                "spinning discs: simulate, replay, report, run, ctl, emulate, screenshot, "
+                                "calibrate, characterize.")  # fmt: skip
     p.add_argument("--version", action="version", version=f"rig {__version__}")
     sub = p.add_subparsers(dest="command", required=True)
 
@@ -621,6 +662,9 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--can-log", help="a python-can log (candump .log, .asc, .blf, ...) instead of a capture")
     _add_outputs(r)
     r.add_argument("--rrd", help="save the rerun recording to this .rrd file")
+    r.add_argument("--as-live", action="store_true",
+                   help="replay only what the live run processed: leave out what its receive queue dropped "
+                   "in an overrun (the capture keeps it); the estimates then equal the live run's")
     add_calibration_option(r)
     r.set_defaults(func=cmd_replay, viewer=False, connect=None, memory_limit="1GiB")
 
@@ -662,7 +706,8 @@ def build_parser() -> argparse.ArgumentParser:
     e.add_argument("--link", choices=("pty", "ptys", "virtual", "slcan", "socketcand"), default="pty",
                    help="pty: one shared UART; ptys: one UART per disc; slcan: an SLCAN adapter on a pty; "
                    "socketcand: a server on 127.0.0.1 (default pty)")
-    e.add_argument("--fd", action="store_true", help="CAN FD (slcan)")
+    e.add_argument("--fd", action=argparse.BooleanOptionalAction, default=None,
+                   help="slcan: a CAN FD adapter (the default) or, with --no-fd, a CAN 2.0 one")
     e.add_argument("--scenario", default="static", help="built-in motion (default static): see rig simulate --help")
     e.add_argument("--trajectory", type=Path, help="trajectory CSV: t,fx,fy,fz,wx,wy,wz")
     e.add_argument("--config", type=Path, help="rig configuration TOML (examples/*.toml)")

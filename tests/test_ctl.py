@@ -110,3 +110,6 @@ def test_set_calibration_usage(capsys):
     assert "set-cal needs --scale" in capsys.readouterr().err
     assert main(["ctl", "--serial", "/dev/null", "start", "--radius-m", "0.01"]) == 2
     assert "--radius-m is for set-cal only" in capsys.readouterr().err
+    # One disc's constants are never broadcast to every node by default.
+    assert main(["ctl", "--serial", "/dev/null", "set-cal", *args]) == 2
+    assert "set-cal needs --node" in capsys.readouterr().err
