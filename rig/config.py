@@ -33,6 +33,7 @@ DISC_KEYS = {
 }  # fmt: skip
 RIG_KEYS = {"name", "baud", "status_period_s", "info_period_s", "autostart", "calibration"}
 SUB_TABLES = ("sensor", "encoder", "motor", "reported")
+SUB_CLASSES = {"sensor": SensorConfig, "encoder": EncoderConfig, "motor": MotorConfig, "reported": ReportedConfig}
 
 
 class ConfigError(ValueError):
@@ -146,7 +147,10 @@ def load_link(path: str | Path) -> dict:
         can_args = { receive_own_messages = false }   # any other can.Bus keyword
     """
     path = Path(path)
-    doc = _read_toml(path)
+    return _link_table(path, _read_toml(path))
+
+
+def _link_table(path: Path, doc: dict) -> dict:
     link = doc.get("link", {})
     if not isinstance(link, dict):
         raise ConfigError(f"{path}: [link] must be a table")
@@ -175,7 +179,14 @@ def load_rig(path: str | Path) -> RigConfig:
     rig_values = {k: _typed(f"{path}: [rig]", k, v, want[k]) for k, v in rig_table.items()}
     if "calibration" in rig_values:  # a path relative to this file; read (strictly) by the host when used
         rig_values["calibration"] = str((path.parent / rig_values["calibration"]).resolve())
+    _link_table(path, doc)  # checked here too: the emulator ignores it, a typo must still show
     defaults = doc.get("defaults", {})
+    if not isinstance(defaults, dict):
+        raise ConfigError(f"{path}: [defaults] must be a table")
+    _check_keys(f"{path}: [defaults]", defaults, DISC_KEYS)  # named where it is, not in every disc
+    for sub, cls in SUB_CLASSES.items():
+        if isinstance(defaults.get(sub), dict):
+            _check_keys(f"{path}: [defaults.{sub}]", defaults[sub], {f.name for f in fields(cls)})
     discs = doc.get("disc", [])
     if not isinstance(discs, list) or len(discs) != 3:
         raise ConfigError(f"{path}: needs exactly three [[disc]] tables (one per axis), got "

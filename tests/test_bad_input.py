@@ -31,6 +31,8 @@ def _files(tmp):
     out = {
         "syntax.toml": good + "\nthis is = = not toml\n",
         "unknown.toml": good.replace("[rig]", "[rig]\nfavourite_colour = \"red\"", 1),
+        "link_typo.toml": good + "\n[link]\nserial = \"/dev/ttyUSB0\"\n",
+        "defaults_typo.toml": good.replace("[defaults.sensor]", "[defaults.sensor]\nnoise_sdt = 1.0", 1),
         "traj_header.csv": "time,a,b\n0,1,2\n",
         "traj_text.csv": "t,fx,fy,fz,wx,wy,wz\n0,0,0,9.8,0,0,0\n0.1,zero,0,9.8,0,0,0\n",
         "traj_backwards.csv": "t,fx,fy,fz,wx,wy,wz\n0,0,0,9.8,0,0,0\n1,0,0,9.8,0,0,0\n0.5,0,0,9.8,0,0,0\n",
@@ -75,6 +77,11 @@ CASES = [
     ("simulate --scenario static --duration 1 --out {tmp}/x.rigcap --config {tmp}/missing.toml", "missing.toml"),
     ("simulate --scenario static --duration 1 --out {tmp}/x.rigcap --config {tmp}/syntax.toml", "syntax.toml"),
     ("simulate --scenario static --duration 1 --out {tmp}/x.rigcap --config {tmp}/unknown.toml", "favourite_colour"),
+    # A typo in a table the emulator does not use is still a typo; one in [defaults] is named there.
+    ("simulate --scenario static --duration 1 --out {tmp}/x.rigcap --config {tmp}/link_typo.toml",
+     "[link]: unknown key 'serial'"),
+    ("simulate --scenario static --duration 1 --out {tmp}/x.rigcap --config {tmp}/defaults_typo.toml",
+     "[defaults.sensor]: unknown key 'noise_sdt'"),
     ("simulate --scenario static --duration 1 --out {tmp}/x.rigcap --config {wrong_type}", "wrong_type.toml"),
     ("simulate --scenario static --duration 1 --out {tmp}/x.rigcap --config {bad_value}", "radius_m -0.005: must be"),
     ("simulate --scenario static --duration 1 --out {tmp}/x.rigcap --config {bad_batch}", "batch_size 500: 1..200"),
