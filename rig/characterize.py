@@ -14,7 +14,10 @@ Series, from one capture (static or on a rate table):
 For each: the overlapping Allan deviation with its confidence interval (rig/allan.py), and the
 white-noise term (velocity random walk for accelerations, angle random walk for rates, read at
 tau = 1 s on the -1/2 line), the bias instability (flat minimum / 0.664) and the random walk
-(acceleration / rate random walk, at tau = 3 s on the +1/2 line). Written: allan.png (plot),
+(acceleration / rate random walk, at tau = 3 s on the +1/2 line) and the ramp (the +1 line: a
+linear drift). A demodulated or fused series is a fit over the estimator's window, smoothed below
+it: its terms are read only at tau past the window. A run whose motion changes (a rate table's
+spin-up) is characterised from where the motion is steady (`--start`). Written: allan.png (plot),
 noise.txt (table), noise.csv and noise.json (table), allan.csv (every curve).
 
 How the demodulated noise relates to the raw one (the estimator's Cramér–Rao bound, rig/report.py):
@@ -28,6 +31,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import dataclasses
 import json
 import math
 import sys
@@ -36,7 +40,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .allan import AllanResult, noise_terms, overlapping_adev
+from .allan import AllanResult, _line_at, noise_terms, overlapping_adev
 from .estimator.online import AXIS_NAMES, IN_PLANE, OnlineEstimator
 
 TWO_PI = 2.0 * math.pi
@@ -51,6 +55,10 @@ class Series:
     tau0: float
     values: np.ndarray
     expected_white: float = math.nan  # from the emulator's configuration, when known
+    # Below this averaging time the series is smoothed by the estimator's window (a demodulated or
+    # fused value is a fit over `turns` revolutions): its curve falls under the white line there,
+    # so the noise terms are read only at and past it (0 for raw samples).
+    tau_min: float = 0.0
 
 
 class _RecordingEstimator(OnlineEstimator):
@@ -89,9 +97,12 @@ def _harmonic_residual(phase: np.ndarray, a: np.ndarray, bad: np.ndarray) -> np.
 
 
 def capture_series(
-    capture: str | Path, out_rate_hz: float = 200.0, turns: float = 3.0, model: str = "quadratic"
+    capture: str | Path, out_rate_hz: float = 200.0, turns: float = 3.0, model: str = "quadratic",
+    t_start: float = 0.0,
 ) -> list[Series]:
-    """Every series of the module docstring from one capture."""
+    """Every series of the module docstring from one capture, from host time `t_start` on:
+    a run whose motion changes (a rate table spinning up) is characterised where it is
+    steady, else the Allan deviation reads the motion's step as noise."""
     from .capture import CaptureReader
     from .estimator.demod import least_squares, unwrap_turns
     from .pipeline import Pipeline, replay_records
@@ -102,14 +113,21 @@ def capture_series(
     pipeline.finish()
     e = pipeline.estimates()
     out: list[Series] = []
+    windows: list[float] = []  # each disc's estimator window, s
     dt_out = 1.0 / out_rate_hz
     for axis in sorted(est.kept):
         parts = est.kept[axis]
         last_segment = parts[-1][4]  # a node that restarted: its last segment
         parts = [p for p in parts if p[4] == last_segment]
         t, angle, a, bad = (np.concatenate([p[k] for p in parts]) for k in range(4))
+        steady = t >= t_start
+        if steady.sum() < 64:
+            continue
+        t, angle, a, bad = t[steady], angle[steady], a[steady], bad[steady]
         info = est.infos[axis]
         phase = angle + TWO_PI * unwrap_turns(angle, t)
+        window = turns * TWO_PI * (t[-1] - t[0]) / max(abs(phase[-1] - phase[0]), 1e-9)  # s per `turns` turns
+        windows.append(window)
         name = f"disc {AXIS_NAMES[axis]}"
         out.append(Series(f"{name} raw", "raw", "accel", "m/s²", 1.0 / info.odr_hz,
                           longest_finite_run(_harmonic_residual(phase, a, bad))))  # fmt: skip
@@ -117,12 +135,16 @@ def capture_series(
         ls = least_squares(t, phase, a - a[0], bad, t_out, turns, model=model, t_shift=info.filter_delay_s)
         keep = np.where(ls.valid, 1.0, np.nan)
         for label, v in (("e1", ls.f1), ("e2", ls.f2), ("dc", ls.dc + a[0])):
-            out.append(Series(f"{name} {label}", "disc", "accel", "m/s²", dt_out, longest_finite_run(v * keep)))
-    rows = np.where(e.valid, 1.0, np.nan)
+            out.append(Series(f"{name} {label}", "disc", "accel", "m/s²", dt_out, longest_finite_run(v * keep),
+                              tau_min=window))  # fmt: skip
+    rows = np.where(e.valid & (e.t >= t_start), 1.0, np.nan)
+    window = max(windows, default=0.0)  # a fused value: fits of every disc
     for i, ax in enumerate(AXIS_NAMES):
-        out.append(Series(f"f{ax.lower()}", "fused", "accel", "m/s²", dt_out, longest_finite_run(e.f[:, i] * rows)))
+        out.append(Series(f"f{ax.lower()}", "fused", "accel", "m/s²", dt_out, longest_finite_run(e.f[:, i] * rows),
+                          tau_min=window))  # fmt: skip
     for i, ax in enumerate(AXIS_NAMES):
-        out.append(Series(f"w{ax.lower()}", "fused", "rate", "rad/s", dt_out, longest_finite_run(e.w[:, i] * rows)))
+        out.append(Series(f"w{ax.lower()}", "fused", "rate", "rad/s", dt_out, longest_finite_run(e.w[:, i] * rows),
+                          tau_min=window))  # fmt: skip
     return out
 
 
@@ -148,10 +170,20 @@ def expected_white(series: list[Series], rig) -> None:
 # ------------------------------------------------------------------ outputs
 
 TERM_NAMES = {"accel": ("VRW", "BI", "AccRW"), "rate": ("ARW", "BI", "RRW")}  # AccRW: acceleration random walk
+RAMP_UNITS = {"accel": "m/s²/s", "rate": "rad/s²"}
 
 
 def _units(s: Series) -> tuple[str, str, str]:
     return f"{s.unit}/√Hz", s.unit, f"{s.unit}/√s"
+
+
+def _past(r: AllanResult, tau_min: float) -> AllanResult:
+    """The curve at tau >= tau_min (all of it if that leaves too few points to read)."""
+    keep = r.tau >= tau_min * (1.0 - 1e-9)
+    if keep.sum() < 5:
+        return r
+    return dataclasses.replace(r, tau=r.tau[keep], adev=r.adev[keep], lo=r.lo[keep], hi=r.hi[keep],
+                               edf=r.edf[keep], slope=r.slope[keep])  # fmt: skip
 
 
 def analyse(series: list[Series], confidence: float = 0.683) -> list[tuple[Series, AllanResult | None, dict]]:
@@ -161,7 +193,13 @@ def analyse(series: list[Series], confidence: float = 0.683) -> list[tuple[Serie
             out.append((s, None, {"error": f"only {len(s.values)} consecutive valid values"}))
             continue
         r = overlapping_adev(s.values, s.tau0, confidence=confidence)
-        out.append((s, r, noise_terms(r)))
+        past = _past(r, s.tau_min)
+        terms = noise_terms(past)
+        # The ramp R (IEEE Std 952 rate ramp): a +1 line, sigma = R tau / sqrt 2. A sensor's linear
+        # drift shows so, and in a gyro-free rate on a spinning run it is that drift through
+        # r w^2 (R = drift / (2 r w)) when no still period resets it.
+        terms["ramp"], terms["ramp_from"] = _line_at(past, 1.0, math.sqrt(2.0))
+        out.append((s, r, terms))
     return out
 
 
@@ -171,14 +209,17 @@ def table_rows(results) -> list[dict]:
         white, bi, rw = TERM_NAMES[s.kind]
         u_white, u_bi, u_rw = _units(s)
         row = {"series": s.name, "group": s.group, "samples": len(s.values), "tau0_s": s.tau0,
-               "duration_s": len(s.values) * s.tau0, "white_term": white, "white": t.get("white", math.nan),
+               "read_from_tau_s": s.tau_min, "duration_s": len(s.values) * s.tau0, "white_term": white,
+               "white": t.get("white", math.nan),
                "white_unit": u_white, "white_read_over": t.get("white_from", ""),
                "expected_white": s.expected_white,
                "bias_instability": t.get("bias_instability", math.nan), "bias_instability_unit": u_bi,
                "bias_instability_tau_s": t.get("bias_instability_tau", math.nan),
                "bias_instability_is": t.get("bias_instability_is", t.get("error", "")),
                "random_walk_term": rw, "random_walk": t.get("random_walk", math.nan), "random_walk_unit": u_rw,
-               "random_walk_read_over": t.get("random_walk_from", "")}  # fmt: skip
+               "random_walk_read_over": t.get("random_walk_from", ""),
+               "ramp": t.get("ramp", math.nan), "ramp_unit": RAMP_UNITS[s.kind],
+               "ramp_read_over": t.get("ramp_from", "")}  # fmt: skip
         rows.append(row)
     return rows
 
@@ -188,7 +229,7 @@ def _g(x: float) -> str:
 
 
 def format_table(rows: list[dict]) -> str:
-    head = ("series", "white (N)", "expected N", "bias instability (tau)", "random walk (K)")
+    head = ("series", "white (N)", "expected N", "bias instability (tau)", "random walk (K)", "ramp (R)")
     lines = [" | ".join(head), " | ".join("---" for _ in head)]
     for r in rows:
         bi = f"{_g(r['bias_instability'])} {r['bias_instability_unit']} ({_g(r['bias_instability_tau_s'])} s)"
@@ -196,7 +237,8 @@ def format_table(rows: list[dict]) -> str:
             bi = "≤ " + bi
         lines.append(" | ".join((
             r["series"], f"{r['white_term']} {_g(r['white'])} {r['white_unit']}", _g(r["expected_white"]), bi,
-            f"{r['random_walk_term']} {_g(r['random_walk'])} {r['random_walk_unit']}")))  # fmt: skip
+            f"{r['random_walk_term']} {_g(r['random_walk'])} {r['random_walk_unit']}",
+            f"{_g(r['ramp'])} {r['ramp_unit']}")))  # fmt: skip
     return "\n".join("| " + x + " |" for x in lines)
 
 
@@ -277,6 +319,10 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--duration", type=float, default=120.0, help="with --emulate: seconds (default 120)")
     p.add_argument("--seed", type=int, default=0, help="with --emulate: emulator seed (default 0)")
     p.add_argument("--out-rate", type=float, default=200.0, help="estimator output rate, Hz (default 200)")
+    p.add_argument("--start", type=float,
+                   help="characterise from this host time on, s: where the motion is steady (default: with "
+                   "--emulate, where the scenario's motion ends and is held, e.g. past a rate table's spin-up; "
+                   "else 0)")  # fmt: skip
     p.add_argument("--confidence", type=float, default=0.683, help="confidence of the bands (default 0.683)")
     p.set_defaults(func=run)
     return p
@@ -291,6 +337,9 @@ def run(args) -> int:
     if not 0.0 < args.confidence < 1.0:
         raise UsageError("--confidence must be between 0 and 1")
     rig = None
+    start = args.start
+    if start is not None and not start >= 0:
+        raise UsageError(f"--start must be >= 0, got {start:g}")
     if args.emulate:
         from .emulator.simulate import simulate
 
@@ -301,14 +350,21 @@ def run(args) -> int:
         capture = out / "run.rigcap"
         simulate(motion, rig, args.duration, args.seed, capture=capture, meta={"scenario": args.scenario})
         title = f"emulated {args.scenario}, {args.duration:g} s, seed {args.seed}"
+        if start is None:  # past the motion's changes: a spin-up is motion, not sensor noise
+            end = motion.duration or 0.0
+            start = end if math.isfinite(end) and end < args.duration / 2 else 0.0
     else:
         capture = Path(args.capture)
         if not capture.is_file():
             raise UsageError(f"{capture}: no such capture file")
         title = capture.name
-    series = capture_series(capture, out_rate_hz=args.out_rate)
+    start = start or 0.0
+    series = capture_series(capture, out_rate_hz=args.out_rate, t_start=start)
     if not series:
-        raise UsageError(f"{capture}: no samples from any disc")
+        raise UsageError(f"{capture}: no samples from any disc" + (f" after t = {start:g} s" if start else ""))
+    if start:
+        title += f", from t = {start:g} s"
+        print(f"note: characterising from t = {start:g} s on (--start)", file=sys.stderr)
     if rig is not None:
         expected_white(series, rig)
     rows = write_outputs(analyse(series, args.confidence), out, title)

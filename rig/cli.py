@@ -81,7 +81,10 @@ def _rerun_sink(args, default_rrd: str | None = None):
     from .viz import RerunSink, has_display
 
     if getattr(args, "connect", None):
-        return RerunSink(connect=args.connect, memory_limit=args.memory_limit)
+        try:
+            return RerunSink(connect=args.connect, memory_limit=args.memory_limit)
+        except ValueError as e:
+            raise UsageError(str(e)) from e
     if getattr(args, "viewer", False):
         if not has_display():
             raise UsageError("--viewer needs a display (DISPLAY or WAYLAND_DISPLAY); use --rrd FILE")

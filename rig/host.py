@@ -522,9 +522,15 @@ class Session:
                          "dropped": {str(k): v for k, v in sorted(q.dropped.items())},
                          "dropped_chunks": q.dropped_chunks},  # fmt: skip
         }
+        out["gap_seconds"] = self.gap_seconds()
+        out["link_down_since"] = self._down_since  # None unless the link was lost and not back at the end
+        out["ports_down_since"] = {str(c): t for c, t in sorted(self._port_down.items())}
+        out["rx_queue"]["dropped_total"] = sum(q.dropped.values())
+        out["events"] = dict(sorted(Counter(e.what for e in self.events).items()))
         ctl = self.receiver.controller
         if ctl is not None:
             out["can_controller"] = ctl.summary()
+        out["report"] = self.report()  # the same lines `rig run` prints at its end
         return out
 
     def report(self) -> list[str]:

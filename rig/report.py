@@ -274,14 +274,44 @@ def plots(est: Estimates, truth: TruthTable, axes_of_node: dict, out_dir: str | 
     return files
 
 
+class TruthMismatch(ValueError):
+    """The truth file is from another run than the capture."""
+
+
+def check_identity(capture: str | Path, capture_meta: dict, truth_csv: str | Path, truth: TruthTable) -> dict:
+    """Does the truth file belong to the capture? Both carry the run id `rig simulate` gave
+    them. Different ids: TruthMismatch, naming both. An id missing on either side (an
+    older file, a capture from `rig run`): unchecked, with a warning to say so."""
+    cap_id, truth_id = capture_meta.get("run_id"), truth.run_id
+    out = {"capture_run_id": cap_id, "truth_run_id": truth_id, "checked": False, "warnings": []}
+    if cap_id and truth_id:
+        if cap_id != truth_id:
+            raise TruthMismatch(f"{truth_csv} is the truth of run {truth_id}, but {capture} is run {cap_id}: "
+                                "not this capture's truth (rig simulate writes both with the same run id)")  # fmt: skip
+        out["checked"] = True
+    elif not truth_id:
+        out["warnings"].append(f"{truth_csv} has no run id: cannot check that it is the truth of {capture}")
+    else:
+        out["warnings"].append(f"{capture} has no run id (not from rig simulate?): cannot check that "
+                               f"{truth_csv} (run {truth_id}) is its truth")  # fmt: skip
+    return out
+
+
 def report(capture: str | Path, truth_csv: str | Path, plots_dir: str | Path | None = None,
            estimator: OnlineEstimator | None = None, calibration=None) -> tuple[dict, str]:  # fmt: skip
+    from .capture import CaptureReader
+
+    # The cheap checks first: a truth of another run is refused before the replay.
+    meta = CaptureReader(capture).meta
+    truth = TruthTable.read_csv(truth_csv)
+    identity = check_identity(capture, meta, truth_csv, truth)
     est_obj = estimator or OnlineEstimator()
     est, axes = replay(capture, est_obj, calibration)
-    truth = TruthTable.read_csv(truth_csv)
     if len(est) == 0 or len(truth.t) < 2:
         raise ValueError("no estimates: too little data in the capture")
     rep = build(est, truth, est_obj.dt_out)
+    rep["identity"] = {k: v for k, v in identity.items() if k != "warnings"}
+    rep["warnings"] = identity["warnings"]
     rep["estimator"] = {"model": est_obj.model, "turns": est_obj.turns, "out_rate_hz": 1.0 / est_obj.dt_out}
     if plots_dir is not None:
         rep["plots"] = [str(p) for p in plots(est, truth, axes, plots_dir, est_obj.dt_out)]

@@ -10,6 +10,7 @@ from __future__ import annotations
 import os
 import socket
 import subprocess
+import sys
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -23,7 +24,12 @@ from .nodes import NodeSamples
 
 TIMELINE = "time"
 FLUSH_S = 0.1  # s of data per column block sent to a viewer: the live view's extra latency
-FLUSH_FILE_S = 2.0  # ... and to an .rrd file
+# ... and to an .rrd file: few, large chunks, since the SDK keeps ~0.7 KB per chunk in memory
+# all run long for the file's footer (RerunSink); 5 s blocks and a 2 s batcher tick (rerun's
+# default for files is 0.2 s: one chunk per angle-view refresh) take a full-rate run from
+# ~29 to ~8 chunks/s (measured: README, Soak).
+FLUSH_FILE_S = 5.0
+FILE_BATCH_TICK_S = 2.0
 ANGLE_VIEW_PERIOD = 0.2  # s between refreshes of the accel-against-angle view
 ANGLE_VIEW_POINTS = 512
 DEFAULT_MEMORY_LIMIT = "1GiB"  # the viewer's default (75 % of RAM) has wedged machines
@@ -81,6 +87,23 @@ class Viewer:
         return f"rerun+http://127.0.0.1:{self.port}/proxy"
 
 
+CLOSE_FLUSH_S = 10.0  # longest the end of a run waits for the viewer to take what is queued
+
+
+def _check_reachable(url: str, timeout_s: float = 2.0) -> None:
+    """A viewer must be listening at `url` (rerun+http://HOST:PORT/proxy) before logging to it."""
+    from urllib.parse import urlsplit
+
+    parts = urlsplit(url.replace("rerun+", "", 1))
+    if not parts.hostname or parts.port is None:
+        raise ValueError(f"--connect {url}: expected rerun+http://HOST:PORT/proxy")
+    try:
+        socket.create_connection((parts.hostname, parts.port), timeout=timeout_s).close()
+    except OSError as e:
+        raise ValueError(f"--connect {url}: no rerun viewer there ({e.strerror or e}); start one with "
+                         f"`rerun --bind 127.0.0.1 --port {parts.port}`, or use --viewer or --rrd") from e  # fmt: skip
+
+
 def spawn_viewer(memory_limit: str = DEFAULT_MEMORY_LIMIT, headless: bool = False, timeout: float = 15.0) -> Viewer:
     """Start the rerun viewer listening on 127.0.0.1 only, with a memory limit; it lives on
     after the rig exits (the user closes it)."""
@@ -104,23 +127,32 @@ def spawn_viewer(memory_limit: str = DEFAULT_MEMORY_LIMIT, headless: bool = Fals
 
 
 class RerunSink:
-    """One rerun recording: saved to .rrd, a spawned viewer, or a viewer at a URL."""
+    """One rerun recording: saved to .rrd, a spawned viewer, or a viewer at a URL.
+
+    `footer`: with `save`, write rerun's RRD footer at the end (a manifest of every chunk: random
+    access to big files; `rerun rrd verify` wants it). To write it the SDK keeps each chunk's
+    entry in memory all run long, ~0.7 KB a chunk: what grew in a long session
+    (README, Soak), so files take few, large chunks. `footer=False` takes that part away for
+    sessions of many hours (rerun warns once; `rerun rrd optimize IN.rrd -o OUT.rrd` adds a
+    footer afterwards)."""
 
     def __init__(self, *, save: str | Path | None = None, spawn: bool = False,
                  connect: str | None = None, memory_limit: str = DEFAULT_MEMORY_LIMIT,
-                 recording_id: str | None = None, headless: bool = False):
-        self.rec = rr.RecordingStream("rig", recording_id=recording_id)
+                 recording_id: str | None = None, headless: bool = False, footer: bool = True):
+        batcher = rr.ChunkBatcherConfig(flush_tick=FILE_BATCH_TICK_S) if save is not None else None
+        self.rec = rr.RecordingStream("rig", recording_id=recording_id, batcher_config=batcher)
         # One timeline, device time mapped to host time; no log_time/log_tick beside it.
         self.rec.set_log_time_enabled(False)
         self.rec.set_log_tick_enabled(False)
         bp = blueprint()
         if save is not None:
-            self.rec.save(str(save), default_blueprint=bp)
+            self.rec.save(str(save), default_blueprint=bp, write_footer=footer)
         elif spawn:
             # Not rr.spawn: the viewer's own default is to listen on every interface.
             self.viewer = spawn_viewer(memory_limit, headless=headless)
             self.rec.connect_grpc(self.viewer.url, default_blueprint=bp)
         elif connect is not None:
+            _check_reachable(connect)  # rerun would queue for a viewer that is not there, silently
             self.rec.connect_grpc(connect, default_blueprint=bp)
         else:
             raise ValueError("RerunSink needs save, spawn or connect")
@@ -212,5 +244,8 @@ class RerunSink:
     def close(self) -> None:
         for path in list(self._queue):
             self._flush(path)
-        self.rec.flush()
+        try:  # bounded: a viewer that went away must not hold the run (flush would wait forever)
+            self.rec.flush(timeout_sec=CLOSE_FLUSH_S)
+        except RuntimeError as e:
+            print(f"warning: rerun: not everything reached the viewer ({e})", file=sys.stderr)
         self.rec.disconnect()

@@ -117,6 +117,8 @@ CASES = [
     ("run --can virtual:x --can-arg nonsense --duration 1", "--can-arg 'nonsense': expected KEY=VALUE"),
     ("run --emulate static --duration 1 --record {tmp}/nowhere/c.rigcap", "does not exist"),
     ("run --emulate static --duration 1 --config {tmp}/syntax.toml", "syntax.toml"),
+    # A viewer that is not there: said at once (rerun would queue for it and wait for ever at the end).
+    ("run --emulate static --duration 1 --connect rerun+http://127.0.0.1:9/proxy", "no rerun viewer there"),
     # emulate
     ("emulate --link socketcand --fd --duration 1", "socketcand carries CAN 2.0 frames only"),
     ("emulate --scenario nosuch --duration 1", "nosuch"),

@@ -100,3 +100,80 @@ def test_help_lists_the_commands():
     assert out.returncode == 0
     for cmd in ("simulate", "replay", "run", "emulate"):
         assert cmd in out.stdout
+
+
+def test_run_summary_has_the_sessions_link_account(tmp_path, capsys):
+    """`rig run --serial PORT --summary FILE` against the emulated rig on a pty that is unplugged
+    for about a second: the summary JSON holds the session's own numbers (the gap, the queue, the
+    events) beside the decoder's, and they agree with what the run printed."""
+    import threading
+    import time
+
+    from rig.emulator.config import default_rig
+    from rig.emulator.motion import Static
+    from rig.emulator.pty_link import PtyEmulator
+    from rig.emulator.rig import EmulatedRig
+
+    path = str(tmp_path / "ttyRIG0")
+    emu = PtyEmulator(EmulatedRig(default_rig(), Static(), seed=4, record_truth=False), link=path).start()
+    summ = tmp_path / "s.json"
+
+    def unplug_for_a_second():
+        time.sleep(2.0)
+        emu.unplug()
+        time.sleep(1.0)
+        emu.replug()
+
+    pulls = threading.Thread(target=unplug_for_a_second)
+    pulls.start()
+    try:
+        rc = main(["run", "--serial", path, "--duration", "5.5", "--summary", str(summ)])
+    finally:
+        pulls.join()
+        emu.close()
+    assert rc == 0 and emu.error is None
+    err = capsys.readouterr().err
+    s = json.loads(summ.read_text())
+    sess = s["session"]
+    assert len(sess["link_gaps"]) == 1 and sess["port_gaps"] == []
+    gap = sess["link_gaps"][0]
+    assert 0.9 < gap["back"] - gap["lost"] < 3.0 and 1.5 < gap["lost"] < 3.5, gap
+    assert sess["gap_seconds"] == pytest.approx(gap["back"] - gap["lost"])
+    assert sess["link_down_since"] is None and sess["ports_down_since"] == {}
+    assert sess["events"] == {"back": 1, "lost": 1}
+    q = sess["rx_queue"]
+    assert q["unit"] == "bytes" and q["overruns"] == 0 and q["dropped_total"] == 0 and q["dropped"] == {}
+    assert 0 < q["peak"] <= q["limit"]
+    assert "can_controller" not in sess  # a serial link has none
+    assert sess["report"] == [line for line in err.splitlines() if line.startswith("link gap:")]
+    assert sess["report"][0].startswith(f"link gap: lost at t={gap['lost']:.2f}s")
+    # The nodes ran on while unheard: the decoder's side counts the samples the gap took.
+    assert s["samples_lost"] > 4000 * 0.8
+
+
+def test_characterize_a_spinning_run(tmp_path, capsys):
+    """`rig characterize --emulate --scenario ratetable:Z,2`: the spin-up is motion, not noise (the
+    run is characterised from where the table's rate is steady), terms of demodulated and fused
+    series are read past the estimator's window only, and the gyro-free rates show what a spinning
+    run without still periods must: each disc's sensor drift through r w^2, a rate ramp
+    R = drift / (2 r w), read off the +1 line."""
+    from rig.emulator.config import default_rig
+
+    out = tmp_path / "spin"
+    assert main(["characterize", "--emulate", "--scenario", "ratetable:Z,2", "--duration", "40",
+                 "-o", str(out)]) == 0  # fmt: skip
+    captured = capsys.readouterr()
+    assert "characterising from t = 6 s on" in captured.err
+    rows = {r["series"]: r for r in json.loads((out / "noise.json").read_text())["series"]}
+    assert "ramp (R)" in captured.out
+    # Disc Z spins with the table: from its spin-up on, its DC would step by r((w+2)^2 - w^2) ~ 2 m/s^2.
+    assert rows["disc z raw"]["random_walk"] < 0.005 and rows["disc z raw"]["white"] == pytest.approx(1.58e-4, rel=0.1)
+    assert rows["disc z dc"]["white"] is None or rows["disc z dc"]["white"] < 3e-4
+    for name in ("fx", "fy", "fz"):
+        assert rows[name]["white"] == pytest.approx(rows[name]["expected_white"], rel=0.15)
+        assert rows[name]["read_from_tau_s"] == pytest.approx(3 * 2 * np.pi / 100, rel=0.05)
+    drift = {d.disc_axis: d.sensor.drift.slope for d in default_rig().discs}
+    d0 = default_rig().discs[0]
+    for i, name in enumerate(("wx", "wy", "wz")):
+        expect = drift[i] / (2 * d0.radius_m * 100.0)
+        assert rows[name]["ramp"] == pytest.approx(expect, rel=0.15), (name, rows[name]["ramp"], expect)

@@ -49,3 +49,63 @@ def test_report_options_change_the_estimator(paper_capture, capsys):
 def test_report_errors_are_one_line(tmp_path, capsys):
     assert main(["report", str(tmp_path / "none.rigcap"), "--truth", str(tmp_path / "t.csv")]) == 2
     assert "no such file" in capsys.readouterr().err
+
+
+def test_simulate_gives_the_capture_and_its_truth_one_run_id(paper_capture, tmp_path):
+    from rig.capture import CaptureReader
+    from rig.emulator.truth import TruthTable
+
+    d, cap, truth = paper_capture
+    run_id = CaptureReader(cap).meta["run_id"]
+    assert len(run_id) == 16 and int(run_id, 16) >= 0
+    assert truth.read_text().splitlines()[0] == f"# run_id={run_id}"
+    assert TruthTable.read_csv(truth).run_id == run_id
+    # The id is the run's: the same command, the same id (simulate stays reproducible byte for
+    # byte); another seed, another id.
+    ids = []
+    for seed, name in (("1", "a"), ("1", "b"), ("2", "c")):
+        out = tmp_path / f"{name}.rigcap"
+        assert main(["simulate", "--scenario", "paper", "--duration", "1", "--seed", seed, "--out", str(out)]) == 0
+        ids.append(CaptureReader(out).meta["run_id"])
+    assert ids[0] == ids[1] != ids[2]
+    assert (tmp_path / "a.rigcap").read_bytes() == (tmp_path / "b.rigcap").read_bytes()
+
+
+def test_report_checks_the_truth_belongs_to_the_capture(paper_capture, tmp_path, capsys):
+    d, cap, truth = paper_capture
+    assert main(["report", str(cap), "--truth", str(truth), "--json", str(tmp_path / "r.json")]) == 0
+    assert "warning" not in capsys.readouterr().err
+    ident = json.loads((tmp_path / "r.json").read_text())["identity"]
+    assert ident["checked"] is True and ident["capture_run_id"] == ident["truth_run_id"]
+
+
+def test_report_refuses_the_truth_of_another_run(paper_capture, tmp_path, capsys):
+    from rig.capture import CaptureReader
+
+    d, cap, truth = paper_capture
+    other, other_truth = tmp_path / "o.rigcap", tmp_path / "o.csv"
+    assert main(["simulate", "--scenario", "paper", "--duration", "2", "--seed", "2", "--out", str(other),
+                 "--truth", str(other_truth)]) == 0  # fmt: skip
+    capsys.readouterr()
+    assert main(["report", str(cap), "--truth", str(other_truth)]) == 2
+    err = capsys.readouterr().err
+    mine, theirs = CaptureReader(cap).meta["run_id"], CaptureReader(other).meta["run_id"]
+    assert mine != theirs and mine in err and theirs in err and "not this capture's truth" in err, err
+    assert err.count("\n") == 1  # one clear line
+
+
+def test_report_of_a_truth_without_a_run_id_warns_and_reports(paper_capture, tmp_path, capsys):
+    from rig.emulator.truth import TruthTable
+
+    d, cap, truth = paper_capture
+    old = tmp_path / "old.csv"  # a truth file from before run ids: no comment line
+    old.write_text("\n".join(truth.read_text().splitlines()[1:]) + "\n")
+    assert TruthTable.read_csv(old).run_id is None
+    capsys.readouterr()
+    assert main(["report", str(cap), "--truth", str(old), "--json", str(tmp_path / "r.json")]) == 0
+    out, err = capsys.readouterr()
+    assert "warning" in err and "has no run id" in err and str(old) in err
+    assert "least_squares" in out  # still reported
+    rep = json.loads((tmp_path / "r.json").read_text())
+    assert rep["identity"]["checked"] is False and rep["identity"]["truth_run_id"] is None
+    assert rep["warnings"] and "has no run id" in rep["warnings"][0]

@@ -207,6 +207,7 @@ def _send(args, cal) -> int:
     from ..pipeline import Pipeline
     from ..protocol.messages import BROADCAST_NODE, Calibration, Command, Opcode
     from .calfile import CalibrationFile
+    from .live import COMMAND_TIMEOUT_S
 
     try:
         link, where = _link(args)
@@ -231,7 +232,9 @@ def _send(args, cal) -> int:
             if why:
                 return _fail(f"node {n.node}: {why}: not sent")
             before = st.info
-            session.set_calibration(n.node, c)
+            while session.poll(0.0):  # first what queued up during the fit, so the ACK is not behind it
+                pass
+            session.set_calibration(n.node, c, timeout=COMMAND_TIMEOUT_S)
             sent = Calibration.unpack(c.pack())  # what went on the wire (f32)
             end = session.now() + INFO_WAIT_S
             while session.now() < end and (st.info is before or _differs(Calibration.of(st.info), sent)):

@@ -251,7 +251,10 @@ def record_static(session, monitor: SampleMonitor, hold_s: float, timeout_s: flo
         elif h.position < 0:
             say(f"  the rig rests at none of the six positions (f = {np.array2string(h.f, precision=2)} m/s^2)")
 
-    t_start = session.now()  # a hold must lie in the capture, which begins now
+    t_start = session.now()  # a hold counts for what of it lies in the capture, which begins now
+
+    def in_capture(h: LiveHold) -> bool:  # a hold that began earlier counts from t_start on
+        return h.t1 - max(h.t0, t_start) >= hold_s
 
     if ask is None:
         say(f"hold the rig still with each body axis up, then down ({', '.join(PROMPT_ORDER)}, any order), "
@@ -268,7 +271,7 @@ def record_static(session, monitor: SampleMonitor, hold_s: float, timeout_s: flo
             if left <= 0:
                 raise CalibrationError(why())
             h = wait_hold(session, monitor, hold_s, left,
-                          lambda h: h.t0 >= t_start and h.position >= 0 and h.name not in done, why, seen)
+                          lambda h: in_capture(h) and h.position >= 0 and h.name not in done, why, seen)
             done[h.name] = h
             say(f"  {h.name} up: held {h.t1 - h.t0:.1f} s ({len(done)}/{len(PROMPT_ORDER)})")
         return done
@@ -276,7 +279,7 @@ def record_static(session, monitor: SampleMonitor, hold_s: float, timeout_s: flo
         ask(f"turn the rig so {want} points up, then press Enter")
         t_ask = session.now()
         h = wait_hold(session, monitor, hold_s, timeout_s,
-                      lambda h, want=want, t_ask=t_ask: h.name == want and h.t1 > t_ask and h.t0 >= t_start,
+                      lambda h, want=want, t_ask=t_ask: h.name == want and h.t1 > t_ask and in_capture(h),
                       lambda want=want: f"static positions: {want} not held still for {hold_s:g} s within "
                       f"{timeout_s:g} s of Enter", lambda h, want=want: seen(h, want))  # fmt: skip
         done[want] = h

@@ -4,6 +4,9 @@ and optionally the exact UART byte stream.
 
 from __future__ import annotations
 
+import dataclasses
+import hashlib
+import json
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -24,6 +27,16 @@ class SimulationResult:
     wire_bytes: int
     truth: TruthTable
     rig: EmulatedRig
+    run_id: str = ""
+
+
+def run_id(meta: dict, cfg: RigConfig, duration: float) -> str:
+    """The run's identity: a hash of everything that decides its output (the capture's header
+    meta incl. seed and scenario, the rig configuration, the duration). The same run gives the
+    same id, so simulate stays reproducible byte for byte; any other run, another id."""
+    blob = json.dumps({"meta": meta, "rig": dataclasses.asdict(cfg), "duration": duration},
+                      sort_keys=True, default=repr)  # fmt: skip
+    return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 
 def simulate(motion: Motion, cfg: RigConfig, duration: float, seed: int,
@@ -31,10 +44,11 @@ def simulate(motion: Motion, cfg: RigConfig, duration: float, seed: int,
              meta: dict | None = None) -> SimulationResult:
     rig = EmulatedRig(cfg, motion, seed=seed, record_truth=True)
     timing = UartTiming(cfg.baud)
+    head = {"rig": __version__, "source": "simulate", "link": "uart", "baud": cfg.baud, "seed": seed, **(meta or {})}
+    head["run_id"] = run_id(head, cfg, duration)  # also in the truth file: `rig report` checks they match
     cap = None
     if capture is not None:
-        cap = CaptureWriter(capture, {"rig": __version__, "source": "simulate", "link": "uart",
-                                      "baud": cfg.baud, "seed": seed, **(meta or {})})  # fmt: skip
+        cap = CaptureWriter(capture, head)
     raw = open(raw_uart, "wb") if raw_uart is not None else None  # noqa: SIM115
     messages = wire_bytes = 0
     try:
@@ -57,4 +71,6 @@ def simulate(motion: Motion, cfg: RigConfig, duration: float, seed: int,
             cap.close()
         if raw is not None:
             raw.close()
-    return SimulationResult(messages, wire_bytes, rig.truth_table(), rig)
+    truth = rig.truth_table()
+    truth.run_id = head["run_id"]
+    return SimulationResult(messages, wire_bytes, truth, rig, head["run_id"])
