@@ -141,7 +141,7 @@ class Receiver:
     """The reader thread: link -> capture -> queue; reopens a lost link with backoff."""
 
     def __init__(self, link: Link, clock: Callable[[], float], queue: RxQueue,
-                 record: Callable[[int, int, float, bytes], None],
+                 record: Callable[[float, list], None],
                  event: Callable[[float, dict], None],
                  reopen: Callable[[], Link] | None):  # fmt: skip
         self.link: Link | None = link
@@ -267,8 +267,7 @@ class Receiver:
             dropped = dict(self.queue.dropped)
             self.event(t, {"what": "rx_overrun_end", "channel": channel, "dropped": dropped,
                            "detail": f"dropped so far: {sum(dropped.values())} {_unit(self.kind)}"})  # fmt: skip
-        for kind, ch, payload in records:  # recorded whatever the queue did: nothing received is lost
-            self.record(kind, ch, t, payload)
+        self.record(t, records)  # recorded whatever the queue did: nothing received is lost
         if verdict == "end":
             self.queue.put_control(("event", t, channel, "rx_overrun_end", ""))
 
@@ -326,7 +325,7 @@ class Session:
         self._cap_lock = threading.Lock()
         limit = rx_queue or (RX_QUEUE_BYTES if link.kind == "uart" else RX_QUEUE_FRAMES)
         self.queue = RxQueue(limit)
-        self.receiver = Receiver(link, self.now, self.queue, self._record, self._event, reopen).start()
+        self.receiver = Receiver(link, self.now, self.queue, self._record_read, self._event, reopen).start()
         self._closed = False
 
     def now(self) -> float:
@@ -339,10 +338,16 @@ class Session:
     # ------------------------------------------------------------ capture (both threads)
 
     def _record(self, kind: int, channel: int, t: float, payload: bytes) -> None:
+        self._record_read(t, [(kind, channel, payload)])
+
+    def _record_read(self, t: float, records: list) -> None:
+        """One read's records, together: a record from the other thread (a command sent)
+        must not fall between them, or a replay would cut the read in two (pipeline.replay_records)."""
         if self.capture is not None:
             with self._cap_lock:
                 try:
-                    self.capture.write(kind, channel, t, payload)
+                    for kind, channel, payload in records:
+                        self.capture.write(kind, channel, t, payload)
                 except ValueError:  # closed by its owner while the reader ran on
                     pass
 
