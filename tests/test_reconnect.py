@@ -30,6 +30,24 @@ def _until(session, cond, timeout=10.0):
     return cond()
 
 
+def _outage(session, lose, restore) -> tuple[float, float, float]:
+    """Stream 2 s, `lose` the link, 1 s later `restore` it, stream 3 s more, close. Returns
+    when it was lost, how long the session took to notice, and when it was back."""
+    session.start_streaming()
+    session.run(2.0)
+    lose()
+    t_gone = session.now()
+    assert _until(session, lambda: session.link is None)
+    detected = session.now() - t_gone
+    session.run(1.0)
+    restore()
+    t_back = session.now()
+    assert _until(session, lambda: session.gaps)
+    session.run(3.0)
+    session.close()
+    return t_gone, detected, t_back
+
+
 def _check_gap(session, pipeline, t_gone, t_back_on_wire, rate, rig=None):
     """The gap is one lost/back pair, no estimate claims it, streaming goes on after it."""
     assert [e.what for e in session.events] == ["lost", "back"]
@@ -94,18 +112,7 @@ def test_socketcand_server_vanishes_and_comes_back(fault_table):
     pipeline = Pipeline()
     session = Session(CanLink(**connect), pipeline, t0=emu.t0, status_line=False,
                       reopen=lambda: CanLink(**connect))  # fmt: skip
-    session.start_streaming()
-    session.run(2.0)
-    emu.stop_server()
-    t_gone = session.now()
-    assert _until(session, lambda: session.link is None)
-    detected = session.now() - t_gone
-    session.run(1.0)
-    emu.restart_server()
-    t_back = session.now()
-    assert _until(session, lambda: session.gaps)
-    session.run(3.0)
-    session.close()
+    t_gone, detected, t_back = _outage(session, emu.stop_server, emu.restart_server)
     emu.close()
     pipeline.finish()
     assert emu.error is None
@@ -129,17 +136,7 @@ def test_slcan_adapter_unplugged_and_back(tmp_path, fault_table):
     pipeline = Pipeline()
     session = Session(CanLink(**connect), pipeline, t0=emu.t0, status_line=False,
                       reopen=lambda: CanLink(**connect))  # fmt: skip
-    session.start_streaming()
-    session.run(2.0)
-    emu.unplug()
-    t_gone = session.now()
-    assert _until(session, lambda: session.link is None)
-    session.run(1.0)
-    emu.replug()
-    t_back = session.now()
-    assert _until(session, lambda: session.gaps)
-    session.run(3.0)
-    session.close()
+    t_gone, _, t_back = _outage(session, emu.unplug, emu.replug)
     emu.close()
     pipeline.finish()
     assert emu.error is None

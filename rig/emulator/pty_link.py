@@ -13,12 +13,11 @@ from __future__ import annotations
 
 import errno
 import os
-import select
 import threading
 import time
 
 from ..protocol.uart import UartDecoder, frame
-from .pty_port import close_pty, open_pty, remove_link
+from .pty_port import close_pty, open_pty, remove_link, wait_readable
 from .rig import EmulatedRig
 from .runner import EmulatorThread
 
@@ -118,13 +117,7 @@ class PtyEmulator(EmulatorThread):
                 if self._queue:
                     wait = min(wait, TICK_S)
                 fds = [self.master]
-        if fds:
-            try:
-                select.select(fds, [], [], wait)
-            except (OSError, ValueError):  # unplugged meanwhile
-                pass
-        else:
-            time.sleep(wait)
+        wait_readable(fds, wait)
 
     def close(self) -> None:
         self.stop()
@@ -208,13 +201,7 @@ class PtyPerDiscEmulator(EmulatorThread):
                     self.rig.receive(now, header, msg, only=self.node_ids[i])
             fds = [p[0] for p in self.ports if p is not None]
             wait = min(max(self.rig.next_event_time() - self.now(), 0.0), MAX_WAIT_S)
-        if fds:
-            try:
-                select.select(fds, [], [], wait)
-            except (OSError, ValueError):  # unplugged meanwhile
-                pass
-        else:
-            time.sleep(wait)
+        wait_readable(fds, wait)
 
     def close(self) -> None:
         self.stop()

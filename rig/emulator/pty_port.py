@@ -11,6 +11,8 @@ reopens the name cannot get whatever pty takes the old number meanwhile.
 from __future__ import annotations
 
 import os
+import select
+import time
 import tty
 
 
@@ -43,3 +45,14 @@ def close_pty(master: int | None, slave: int | None, link: str | None = None) ->
 def remove_link(link: str | None) -> None:
     if link is not None and os.path.islink(link):
         os.unlink(link)
+
+
+def wait_readable(fds: list[int], wait: float) -> None:
+    """Sleep up to `wait` s, waking early when one of the ptys has bytes (a command)."""
+    if not fds:
+        time.sleep(wait)
+        return
+    try:
+        select.select(fds, [], [], wait)
+    except (OSError, ValueError):  # unplugged meanwhile
+        pass
