@@ -43,15 +43,18 @@ def test_static_through_a_real_pty_removes_the_bias():
     assert s["frames_rejected"] <= 2 and set(s["rejected_by_verdict"]) <= {"truncated", "cobs", "crc"}, s
     assert s["samples_lost"] == 0 and s["samples"] > 3 * 4000 * 10
     truth = rig.truth_table()
-    cmp = compare(pipeline.estimates(), truth)
+    est = pipeline.estimates()
+    cmp = compare(est, truth)
+    t_rows = est.t[est.valid & (est.t >= truth.t[0]) & (est.t <= truth.t[-1])]  # the rows compare() uses
     assert cmp["rows"] > 1500  # of 2400: the first turns and the start-up of a 3x clock are not
     for i, ax in enumerate("xyz"):
         assert abs(cmp[f"f{ax}"]["least_squares"]["mean"]) < 1e-3, (ax, cmp[f"f{ax}"])
         assert abs(cmp[f"f{ax}"]["four_point"]["mean"]) < 2e-3, (ax, cmp[f"f{ax}"])
-        # The fixed triad keeps its bias (plus its drift, 0.5 * slope * duration on average).
+        # The fixed triad keeps its bias plus its drift, slope * t averaged over the rows compared
+        # (how many early rows are valid depends on when the host joined: a loaded machine joins later).
         bias, slope, _ = PAPER_SENSORS[i]
         triad = cmp[f"f{ax}"]["fixed_triad"]["mean"]
-        assert triad == pytest.approx(bias + slope * np.mean(truth.t), abs=0.01)
+        assert triad == pytest.approx(bias + slope * np.mean(t_rows), abs=0.01)
 
 
 def test_acks_come_back_over_the_pty():
