@@ -132,7 +132,7 @@ def capture_series(
         out.append(Series(f"{name} raw", "raw", "accel", "m/s²", 1.0 / info.odr_hz,
                           longest_finite_run(_harmonic_residual(phase, a, bad))))  # fmt: skip
         t_out = np.arange(math.ceil(t[0] / dt_out), math.floor(t[-1] / dt_out) + 1) * dt_out
-        ls = least_squares(t, phase, a - a[0], bad, t_out, turns, model=model, t_shift=info.filter_delay_s)
+        ls = least_squares(t, phase, a - a[0], bad, t_out, turns, model=model, t_shift=info.filter_delay_s, origin=0)
         keep = np.where(ls.valid, 1.0, np.nan)
         for label, v in (("e1", ls.f1), ("e2", ls.f2), ("dc", ls.dc + a[0])):
             out.append(Series(f"{name} {label}", "disc", "accel", "m/s²", dt_out, longest_finite_run(v * keep),

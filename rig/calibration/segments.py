@@ -60,7 +60,7 @@ def _coarse(d: DiscSamples, t_grid: np.ndarray, dc: bool = False):
     # corrects itself in small steps, which would read as rate changes and gaps.
     t_dev = np.interp(t_grid, d.t, d.t_dev, left=np.nan, right=np.nan)
     ls = least_squares(d.t_dev, d.phase, d.a, d.bad, t_dev, COARSE_TURNS, model="trend",
-                       max_gap_s=3.0 / d.info.odr_hz)  # fmt: skip
+                       max_gap_s=3.0 / d.info.odr_hz, origin=0)  # fmt: skip
     return np.column_stack([ls.f1, ls.f2, *([ls.dc] if dc else [])]), ls.rate
 
 
@@ -121,7 +121,7 @@ def window_terms(d: DiscSamples, holds: list[Hold], turns: float = WINDOW_TURNS)
         return Windows(e, e.astype(np.int64), e, e, e, e, e, e, e)
     tc = np.concatenate(t_out)
     ls = least_squares(d.t_dev, d.phase, d.a, d.bad, tc, turns * (1 - 1e-9), model="trend",
-                       max_gap_s=3.0 / d.info.odr_hz)  # fmt: skip
+                       max_gap_s=3.0 / d.info.odr_hz, origin=0)  # fmt: skip
     ok = ls.valid
     hold = np.concatenate(hold_of)
     rate = _fitted_rate(d, tc, turns * (1 - 1e-9))

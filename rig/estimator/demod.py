@@ -22,6 +22,9 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..protocol.messages import ANGLE_COUNTS
+from .kernels import solve_windows, window_sums
+
 TWO_PI = 2.0 * math.pi
 HALF_PI = 0.5 * math.pi
 
@@ -67,6 +70,25 @@ def unwrap(angle: np.ndarray, t: np.ndarray, prev_phase: float | None = None,
     return angle + TWO_PI * unwrap_turns(angle, t, prev_angle, prev_turns, prev_t, rate_hint)
 
 
+@functools.cache
+def _trig_table() -> tuple[np.ndarray, np.ndarray]:
+    ang = np.arange(ANGLE_COUNTS) * (TWO_PI / ANGLE_COUNTS)  # as the node tracker converts counts
+    return np.cos(ang), np.sin(ang)
+
+
+def cos_sin(angle: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """cos and sin of encoder angles (rad). Angles that are whole encoder counts (as every
+    decoded sample's is) are looked up in a table of the same values, ~15x faster than
+    evaluating them; any other angle is evaluated."""
+    k = angle * (ANGLE_COUNTS / TWO_PI)
+    counts = np.rint(k)
+    if len(k) and np.all(np.abs(k - counts) < 1e-6) and counts.min() >= 0 and counts.max() < ANGLE_COUNTS:
+        cos_t, sin_t = _trig_table()
+        idx = counts.astype(np.intp)
+        return cos_t[idx], sin_t[idx]
+    return np.cos(angle), np.sin(angle)
+
+
 # Model columns: (g, m) = g(phi) * tau^m, g in {c, s, 1}; tau = time from the window centre.
 MODELS: dict[str, tuple[tuple[str, int], ...]] = {
     "const": (("c", 0), ("s", 0), ("1", 0)),
@@ -79,8 +101,7 @@ MODELS: dict[str, tuple[tuple[str, int], ...]] = {
 ANCHOR_S = 0.25  # local time origins on this fixed grid keep sums well conditioned and chunk-independent
 # Per-sample base columns X (products of cos, sin, 1 and a), each summed as sum u^j X:
 # "aa" gives the residual, "bad" counts the flagged samples.
-_BASE = ("cc", "cs", "ss", "c", "s", "1", "ac", "as", "a", "aa", "bad")
-_N_HH, _N_HA = 6, 3  # the first 6 base columns enter H^T H (powers up to top), the next 3 H^T a
+_BASE = ("cc", "cs", "ss", "c", "s", "1", "ac", "as", "a", "aa", "bad")  # kernels.window_sums builds these
 
 
 def _product(g1: str, g2: str) -> str:
@@ -90,61 +111,27 @@ def _product(g1: str, g2: str) -> str:
 
 @dataclass(frozen=True)
 class _Layout:
-    """For one model: which sums sum u^j X are needed, and where each entry of H^T H
-    and H^T a sits among the tau-shifted sums T[:, X, q] (q: the power of tau)."""
+    """For one model: where each entry of H^T H and H^T a sits among the tau-shifted
+    sums T[X, q] of tau^q X (kernels.solve_windows)."""
 
     top: int  # highest power of tau in H^T H
-    pos: np.ndarray  # flat index X * (top + 1) + j of each needed sum, in the order they are built
     m_x: np.ndarray  # (p, p) base column of H^T H [i, j] ...
     m_q: np.ndarray  # ... and its power of tau
     r_x: np.ndarray  # (p,) the same for H^T a
     r_q: np.ndarray
     binom: np.ndarray  # (top+1, top+1): C(q, j) for j <= q, else 0
-    lag: np.ndarray  # (top+1, top+1): max(q - j, 0)
 
 
 @functools.cache
 def _layout(model: str) -> _Layout:
     spec = MODELS[model]
     top = 2 * max(m for _, m in spec)
-    npow = [top + 1] * _N_HH + [top // 2 + 1] * _N_HA + [1] * (len(_BASE) - _N_HH - _N_HA)
-    pos = np.array([x * (top + 1) + j for x, n in enumerate(npow) for j in range(n)])
     m_x = np.array([[_BASE.index(_product(gi, gj)) for gj, _ in spec] for gi, _ in spec])
     m_q = np.array([[mi + mj for _, mj in spec] for _, mi in spec])
     r_x = np.array([_BASE.index(_product("a", g)) for g, _ in spec])
     r_q = np.array([m for _, m in spec])
-    q, j = np.indices((top + 1, top + 1))
     binom = np.array([[math.comb(a, b) if b <= a else 0 for b in range(top + 1)] for a in range(top + 1)], float)
-    return _Layout(top, pos, m_x, m_q, r_x, r_q, binom, np.maximum(q - j, 0))
-
-
-def _power_sums(base: np.ndarray, u: np.ndarray, i0: np.ndarray, i1: np.ndarray, top: int,
-                origin: int | None = None) -> np.ndarray:
-    """sum over each window [i0, i1) of u^j X for the base columns X (rows of `base`,
-    shape (X, n + 1), the last column zero): (windows, needed sums) in _Layout.pos order.
-    `origin`: the stream position of sample 0, if known (_block_window_sums)."""
-    n = len(u)
-    upow = np.ones((top + 1, n + 1))
-    for j in range(1, top + 1):
-        upow[j, :n] = upow[j - 1, :n] * u
-    h = top // 2 + 1
-    nh, na, nr = _N_HH * (top + 1), _N_HA * h, len(_BASE) - _N_HH - _N_HA
-    cols = np.empty((nh + na + nr, n + 1))
-    np.multiply(base[:_N_HH, None, :], upow[None, :, :], out=cols[:nh].reshape(_N_HH, top + 1, n + 1))
-    np.multiply(base[_N_HH:_N_HH + _N_HA, None, :], upow[None, :h, :], out=cols[nh:nh + na].reshape(_N_HA, h, n + 1))
-    cols[nh + na:] = base[_N_HH + _N_HA:]
-    cols[:, n] = 0.0
-    if origin is not None:
-        return _block_window_sums(cols, i0, i1, origin)
-    return _window_sums(cols, i0, i1, axis=1, padded=True)
-
-
-def _dot_last(x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """sum_j x[..., j] y[..., j] (broadcast), summed in order j = 0, 1, ... for every element."""
-    out = x[..., 0] * y[..., 0]
-    for j in range(1, x.shape[-1]):
-        out += x[..., j] * y[..., j]
-    return out
+    return _Layout(top, m_x, m_q, r_x, r_q, binom)
 
 
 @dataclass
@@ -191,52 +178,12 @@ def _window_sums(cols: np.ndarray, i0: np.ndarray, i1: np.ndarray, axis: int = 0
     return out
 
 
-BLOCK = 32  # samples per block of the stream (_block_window_sums)
-
-
-def _pair_sums(x: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """sum of x[:, a_k:b_k] for each k, each summed on its own and in order; 0 where b <= a.
-    (x carries a spare last column, so that b may be the end.)"""
-    idx = np.empty(2 * len(a), dtype=np.intp)
-    idx[0::2], idx[1::2] = a, b
-    out = np.add.reduceat(x, idx, axis=1)[:, 0::2]
-    out[:, b <= a] = 0.0
-    return out
-
-
-def _block_window_sums(cols: np.ndarray, i0: np.ndarray, i1: np.ndarray, origin: int) -> np.ndarray:
-    """_window_sums(cols, i0, i1, axis=1, padded=True), the same bit for bit however the
-    stream is cut, for a fraction of the additions, from blocks of BLOCK samples fixed
-    in the stream (sample j of cols is at stream position origin + j).
-
-    A window is its head up to the first block edge, the sums of the whole blocks
-    inside it (each block summed once, for every window that holds it), and its tail
-    from the last block edge: each piece is a function of samples inside the window
-    and of where the fixed edges fall, never of where the arrays begin. Windows that
-    hold no whole block are summed directly.
-    """
-    n = cols.shape[1] - 1
-    edges = np.arange((-origin) % BLOCK, n - BLOCK + 1, BLOCK)  # starts of the whole blocks here
-    if len(edges) == 0:
-        return _window_sums(cols, i0, i1, axis=1, padded=True)
-    blocks = np.empty((cols.shape[0], len(edges) + 1))
-    blocks[:, :-1] = np.add.reduceat(cols, np.append(edges, edges[-1] + BLOCK), axis=1)[:, :-1]
-    blocks[:, -1] = 0.0
-    ja = np.searchsorted(edges, i0, "left")  # first whole block inside each window
-    jb = np.searchsorted(edges + BLOCK, i1, "right")  # one past the last
-    inner = jb > ja
-    head_end = np.where(inner, edges[np.minimum(ja, len(edges) - 1)], i1)
-    tail_start = np.where(inner, edges[np.maximum(jb - 1, 0)] + BLOCK, i1)
-    out = (_pair_sums(cols, i0, head_end) + _pair_sums(blocks, np.where(inner, ja, 0), np.where(inner, jb, 0))
-           + _pair_sums(cols, tail_start, i1))  # fmt: skip
-    return out.T
-
-
 def least_squares(t: np.ndarray, phi: np.ndarray, a: np.ndarray, bad: np.ndarray,
                   t_out: np.ndarray, turns: float = 1.0, trend: bool = True,
                   max_gap_s: float = 0.0, model: str | None = None,
                   t_shift: float = 0.0, origin: int | None = None,
-                  t_rate: np.ndarray | None = None) -> LsResult:
+                  t_rate: np.ndarray | None = None,
+                  trig: tuple[np.ndarray, np.ndarray] | None = None) -> LsResult:
     """Fit over `turns` revolutions centred on each t_out + t_shift.
 
     Models (columns; tau = time from the window centre):
@@ -254,10 +201,11 @@ def least_squares(t: np.ndarray, phi: np.ndarray, a: np.ndarray, bad: np.ndarray
     (e.g. by the sensor's filter delay, so the value describes t_out).
     `origin`: the position of sample 0 in the whole stream (samples since it
     began), if known: the window sums then come from blocks fixed in the stream
-    (_block_window_sums, faster). Either way a row does not depend on how the
-    stream was cut.
+    (faster); without it each window is summed on its own. Either way a row does
+    not depend on how the stream was cut.
     `t_rate`: the sample times the disc rate is measured against, if not `t`
     (the node's own clock: free of the steps and slewing of a host-time map).
+    `trig`: cos and sin of phi, if the caller has them (cos_sin: computed once per sample).
     """
     model = model or ("trend" if trend else "const")
     if model not in MODELS:
@@ -285,45 +233,23 @@ def least_squares(t: np.ndarray, phi: np.ndarray, a: np.ndarray, bad: np.ndarray
     csteps = np.zeros(e1 - e0, dtype=np.int64)
     np.cumsum(t[e0 + 1:e1] - t[e0:e1 - 1] > max_gap_s, out=csteps[1:])
     ngap = csteps[np.minimum(i1, len(t) - 1) - e0] - csteps[np.maximum(i0, 1) - 1 - e0]
-    # Per-sample products of the signals over every sample a window touches (one spare
-    # zero sample at the end, so that a window may end there).
-    base = np.zeros((len(_BASE), hi - lo + 1))  # (X, n + 1) in the order of _BASE
-    row = {name: base[i, :-1] for i, name in enumerate(_BASE)}
-    c, sn, av = row["c"], row["s"], row["a"]
-    np.cos(phi[lo:hi], out=c)
-    np.sin(phi[lo:hi], out=sn)
-    av[:], row["1"][:], row["bad"][:] = a[lo:hi], 1.0, bad[lo:hi]
-    for name, f, g in (("cc", c, c), ("cs", c, sn), ("ss", sn, sn), ("ac", av, c), ("as", av, sn), ("aa", av, av)):
-        np.multiply(f, g, out=row[name])
-    # Rows are grouped by a local time origin u = 0 on a fixed grid: per group, one pass
-    # of the per-sample columns u^j X over the samples its windows touch.
+    # Rows are grouped by a local time origin u = 0 on a fixed grid; per window the
+    # sums of u^j X over its samples, from blocks fixed in the stream (kernels.window_sums).
     anchor = np.floor(t_c / ANCHOR_S) * ANCHOR_S
-    starts = np.flatnonzero(np.concatenate(([True], anchor[1:] != anchor[:-1])))
-    ends = np.concatenate((starts[1:], [k]))
-    w = np.zeros((k, len(_BASE) * (top + 1)))  # sum of u^j X per window, at X * (top + 1) + j
-    for g0, g1 in zip(starts, ends, strict=True):
-        s0, s1 = int(i0[g0:g1].min()), int(i1[g0:g1].max())
-        gbase = base[:, s0 - lo:s1 - lo + 1]  # its spare last sample is zeroed in _power_sums
-        w[g0:g1, lay.pos] = _power_sums(gbase, t[s0:s1] - anchor[g0], i0[g0:g1] - s0, i1[g0:g1] - s0, top,
-                                        None if origin is None else origin + s0)
-    w = w.reshape(k, len(_BASE), top + 1)
-    # tau = u - D, D the window centre in its group's local time:
-    # sum tau^q X = sum_j C(q, j) (-D)^(q-j) sum u^j X, for every X and q at once.
-    # Contractions here and below are explicit sums in a fixed order (not matmul or
-    # einsum, whose summation order may depend on the number of rows or on memory
-    # alignment): a row's value must not depend on the rows computed with it.
-    negd = (anchor - t_c)[:, None] ** np.arange(top + 1)
-    shift = lay.binom * negd[:, lay.lag]  # (k, q, j)
-    tau = _dot_last(w[:, :, None, :], shift[:, None, :, :])  # (k, X, q)
-    m = tau[:, lay.m_x, lay.m_q]
-    r = tau[:, lay.r_x, lay.r_q]
+    if trig is None:
+        c, sn = np.zeros(len(t)), np.zeros(len(t))
+        c[lo:hi], sn[lo:hi] = np.cos(phi[lo:hi]), np.sin(phi[lo:hi])  # only the samples a window touches
+    else:
+        c, sn = trig
+    w = window_sums(t, c, sn, a, bad.astype(np.float64), i0.astype(np.int64), i1.astype(np.int64), anchor,
+                    -1 if origin is None else int(origin), top)  # fmt: skip
     saa, nbad = w[:, _BASE.index("aa"), 0], w[:, _BASE.index("bad"), 0]
     n = (i1 - i0).astype(np.float64)
     ok = inside & (n >= p + 1) & (nbad == 0) & (ngap == 0)
-    m[~ok] = np.eye(p)
-    inv = np.linalg.inv(m)
-    x = _dot_last(inv, r[:, None, :])
-    rss = np.maximum(saa - _dot_last(x, r), 0.0)
+    # Shifted to tau = time from the window centre, assembled and solved per window
+    # (kernels.solve_windows); a row's value depends on its own sums only.
+    x, inv, xr, ok = solve_windows(w, anchor - t_c, ok, lay.m_x, lay.m_q, lay.r_x, lay.r_q, lay.binom)
+    rss = np.maximum(saa - xr, 0.0)
     sigma2 = rss / np.maximum(n - p, 1)
     i_last = np.minimum(np.maximum(i1 - 1, 0), len(t) - 1)
     i_first = np.minimum(i0, len(t) - 1)
@@ -331,9 +257,9 @@ def least_squares(t: np.ndarray, phi: np.ndarray, a: np.ndarray, bad: np.ndarray
     rate = (phi[i_last] - phi[i_first]) / np.maximum(tr[i_last] - tr[i_first], 1e-12)
     res = LsResult(
         t=t_out, f1=x[:, 0], f2=x[:, 1], dc=x[:, 2],
-        var_f1=sigma2 * inv[:, 0, 0], var_f2=sigma2 * inv[:, 1, 1], var_dc=sigma2 * inv[:, 2, 2],
+        var_f1=sigma2 * inv[:, 0], var_f2=sigma2 * inv[:, 1], var_dc=sigma2 * inv[:, 2],
         sigma=np.sqrt(sigma2), rate=rate, n=(i1 - i0), valid=ok,
-        h_f1=inv[:, 0, 0].copy(), h_f2=inv[:, 1, 1].copy(), cov_f12=sigma2 * inv[:, 0, 1],
+        h_f1=inv[:, 0].copy(), h_f2=inv[:, 1].copy(), cov_f12=sigma2 * inv[:, 3],
     )  # fmt: skip
     for name in ("f1", "f2", "dc", "var_f1", "var_f2", "var_dc", "sigma", "rate", "h_f1", "h_f2", "cov_f12"):
         getattr(res, name)[~ok] = np.nan

@@ -39,7 +39,7 @@ import numpy as np
 
 from ..nodes import NodeSamples
 from ..protocol.messages import DeviceInfo
-from .demod import TWO_PI, FourPointResult, _window_sums, four_point, least_squares, unwrap_turns
+from .demod import TWO_PI, FourPointResult, _window_sums, cos_sin, four_point, least_squares, unwrap_turns
 
 # Body axis -> the (disc axis, component) pairs that see it. Disc about Z sees
 # (X, Y) as (f1, f2); about X sees (Y, Z); about Y sees (Z, X).
@@ -136,6 +136,7 @@ class _Samples:
 
     def __init__(self) -> None:
         self._t, self._t_dev, self._phase, self._a = np.zeros(0), np.zeros(0), np.zeros(0), np.zeros(0)
+        self._cos, self._sin = np.zeros(0), np.zeros(0)
         self._bad = np.zeros(0, bool)
         self._lo = self._hi = 0
         self.origin = 0
@@ -145,15 +146,18 @@ class _Samples:
     phase = property(lambda self: self._phase[self._lo:self._hi])  # unwrapped encoder angle
     a = property(lambda self: self._a[self._lo:self._hi])
     bad = property(lambda self: self._bad[self._lo:self._hi])
+    cos = property(lambda self: self._cos[self._lo:self._hi])  # of the phase: computed once per sample
+    sin = property(lambda self: self._sin[self._lo:self._hi])
 
     def __len__(self) -> int:
         return self._hi - self._lo
 
-    def append(self, t: np.ndarray, t_dev: np.ndarray, phase: np.ndarray, a: np.ndarray, bad: np.ndarray) -> None:
+    def append(self, t: np.ndarray, t_dev: np.ndarray, phase: np.ndarray, a: np.ndarray, bad: np.ndarray,
+               trig: tuple[np.ndarray, np.ndarray]) -> None:
         n, m = len(t), self._hi - self._lo
         if self._hi + n > len(self._t):  # new arrays: views handed out earlier stay intact
             cap = max(2 * (m + n), 4096)
-            for name in ("_t", "_t_dev", "_phase", "_a", "_bad"):
+            for name in ("_t", "_t_dev", "_phase", "_a", "_bad", "_cos", "_sin"):
                 old = getattr(self, name)
                 new = np.zeros(cap, old.dtype)
                 new[:m] = old[self._lo:self._hi]
@@ -161,6 +165,7 @@ class _Samples:
             self._lo, self._hi = 0, m
         sl = slice(self._hi, self._hi + n)
         self._t[sl], self._t_dev[sl], self._phase[sl], self._a[sl], self._bad[sl] = t, t_dev, phase, a, bad
+        self._cos[sl], self._sin[sl] = trig
         self._hi += n
 
     def drop(self, n: int) -> None:
@@ -355,7 +360,7 @@ class OnlineEstimator:
         turns = unwrap_turns(ns.angle, ns.t, buf.last_angle, buf.last_turns, prev_t, hint)
         buf.last_angle, buf.last_turns, buf.last_t = float(ns.angle[-1]), int(turns[-1]), float(ns.t[-1])
         phase = ns.angle + TWO_PI * turns
-        buf.samples.append(ns.t, ns.t_dev, phase, ns.accel, ns.bad)
+        buf.samples.append(ns.t, ns.t_dev, phase, ns.accel, ns.bad, cos_sin(ns.angle))
         t, ph = buf.t, buf.phase
         n = min(len(t), 64)
         if n >= 2 and t[-1] > t[-n]:
@@ -418,7 +423,8 @@ class OnlineEstimator:
         # MAX_SLEW) and steps would otherwise enter it, and through it the gyro-free rate.
         ls = least_squares(t, ph, a, bad, t_out, self.turns, model=self.model, max_gap_s=buf.max_gap_s,
                            t_shift=info.filter_delay_s, origin=buf.samples.origin + int(i0),
-                           t_rate=buf.samples.t_dev[i0:i1])  # fmt: skip
+                           t_rate=buf.samples.t_dev[i0:i1],
+                           trig=(buf.samples.cos[i0:i1], buf.samples.sin[i0:i1]))  # fmt: skip
         ok = ls.valid & (ls.rate >= self.stall_rate)
         delta = buf.angle_offset(ls.rate)
         cd, sd = np.cos(delta), np.sin(delta)

@@ -1,0 +1,214 @@
+"""Compiled inner loops of the least-squares demodulation (numba).
+
+The window sums are the one place where the estimator touches every sample
+several times (each sample sits in ~40 overlapping windows, under up to five
+powers of time): as numpy passes they cost ~80 array passes per sample and
+most of the host's time. Here they are one compiled pass per sample plus a
+few additions per window, with the same fixed-block structure as before so
+that a row does not depend on how the stream was cut (demod.least_squares).
+
+`numba` compiles these on first use and caches the machine code next to this
+file (`cache=True`), so only the first run on a machine pays the compile.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numba import njit
+
+BLOCK = 32  # samples per block, fixed in the stream (demod.least_squares)
+N_BASE = 11  # cc, cs, ss, c, s, 1, ac, as, a, aa, bad (demod._BASE)
+N_HH = 6  # the first six enter H^T H (powers up to top), the next three H^T a (up to top / 2)
+
+
+@njit(cache=True, nogil=True)
+def _accumulate(u, c, s, a, bad, lo, hi, top, acc):
+    """acc[X, j] += sum over samples lo..hi-1 of u^j X, in sample order."""
+    half = top // 2
+    for i in range(lo, hi):
+        ci, si, ai = c[i], s[i], a[i]
+        b0, b1, b2 = ci * ci, ci * si, si * si
+        b6, b7 = ai * ci, ai * si
+        p = 1.0
+        for j in range(top + 1):
+            acc[0, j] += b0 * p
+            acc[1, j] += b1 * p
+            acc[2, j] += b2 * p
+            acc[3, j] += ci * p
+            acc[4, j] += si * p
+            acc[5, j] += p
+            if j <= half:
+                acc[6, j] += b6 * p
+                acc[7, j] += b7 * p
+                acc[8, j] += ai * p
+            p *= u[i]
+        acc[9, 0] += ai * ai
+        acc[10, 0] += bad[i]
+
+
+@njit(cache=True, nogil=True)
+def window_sums(t, cos_phi, sin_phi, a, bad, i0, i1, anchor, origin, top):
+    """Per window r, the sums over samples [i0[r], i1[r]) of u^j X, u = t - anchor[r],
+    for the base columns X of demod._BASE: (windows, N_BASE, top + 1), entries a
+    column does not need left zero. Rows come grouped by anchor (equal anchors
+    adjacent); cos_phi, sin_phi: of the phase. Sample j sits at stream position
+    origin + j (origin < 0: not known, each window summed on its own); a window's sum is its
+    head up to the first block edge, the sums of the whole BLOCK-sample blocks
+    inside it (each block summed once per anchor group) and its tail: each piece a
+    function of the window's samples and of where the fixed edges fall only."""
+    k = len(i0)
+    out = np.zeros((k, N_BASE, top + 1))
+    g = 0
+    while g < k:
+        e = g
+        while e < k and anchor[e] == anchor[g]:
+            e += 1
+        s0, s1 = i0[g], i1[g]
+        for r in range(g, e):
+            s0 = min(s0, i0[r])
+            s1 = max(s1, i1[r])
+        n = s1 - s0
+        if n > 0:
+            u = t[s0:s1] - anchor[g]
+            c = cos_phi[s0:s1]
+            s = sin_phi[s0:s1]
+            av = a[s0:s1]
+            bv = bad[s0:s1]
+            edge0 = (-(origin + s0)) % BLOCK  # first block edge, relative to s0
+            nb = max((n - edge0) // BLOCK, 0) if origin >= 0 else 0  # origin < 0: every window summed directly
+            blocks = np.zeros((nb, N_BASE, top + 1))
+            for b in range(nb):
+                lo = edge0 + b * BLOCK
+                _accumulate(u, c, s, av, bv, lo, lo + BLOCK, top, blocks[b])
+            head = np.zeros((N_BASE, top + 1))
+            mid = np.zeros((N_BASE, top + 1))
+            tail = np.zeros((N_BASE, top + 1))
+            for r in range(g, e):
+                lo, hi = i0[r] - s0, i1[r] - s0
+                if hi <= lo:
+                    continue
+                ja = max(-((edge0 - lo) // BLOCK), 0)  # first whole block at or after lo
+                jb = min((hi - edge0) // BLOCK, nb) if hi >= edge0 else 0  # one past the last inside
+                head[:] = 0.0
+                if jb > ja:
+                    mid[:] = 0.0
+                    tail[:] = 0.0
+                    _accumulate(u, c, s, av, bv, lo, edge0 + ja * BLOCK, top, head)
+                    for b in range(ja, jb):
+                        mid += blocks[b]
+                    _accumulate(u, c, s, av, bv, edge0 + jb * BLOCK, hi, top, tail)
+                    out[r] = head + mid + tail
+                else:
+                    _accumulate(u, c, s, av, bv, lo, hi, top, head)
+                    out[r] = head
+        g = e
+    return out
+
+
+def warm_up() -> None:
+    """Compile (or load from the cache) before the first real data arrives."""
+    t = np.arange(80) * 1e-3
+    phi = t * 100.0
+    i0, i1 = np.array([0, 5], np.int64), np.array([70, 80], np.int64)
+    w = window_sums(t, np.cos(phi), np.sin(phi), np.zeros(80), np.zeros(80), i0, i1, np.zeros(2), 0, 4)
+    ix = np.zeros((3, 3), np.int64)
+    solve_windows(w, np.zeros(2), np.ones(2, np.bool_), ix, ix, ix[0], ix[0], np.ones((5, 5)))
+
+
+
+
+@njit(cache=True, nogil=True)
+def solve_windows(w, d, ok, m_x, m_q, r_x, r_q, binom):
+    """The least-squares fit of every window from its sums w (windows, N_BASE, top + 1)
+    of u^j X: shifted to tau = u + d (d = anchor - centre: sum tau^q X =
+    sum_j C(q, j) d^(q-j) sum u^j X), the normal equations H^T H x = H^T a
+    assembled (entry [i, j] is tau-sum m_q[i, j] of base column m_x[i, j]; H^T a
+    likewise from r_x, r_q) and solved by Cholesky after scaling to a unit
+    diagonal. Returns x (windows, p); the entries [0, 0], [1, 1], [2, 2], [0, 1]
+    of (H^T H)^-1; x . H^T a (for the residual); and ok, cleared where H^T H is not
+    positive definite. Rows with ok False are left NaN."""
+    k = w.shape[0]
+    nx, top1 = w.shape[1], w.shape[2]
+    p = len(r_x)
+    x_out = np.full((k, p), np.nan)
+    inv_out = np.full((k, 4), np.nan)
+    xr_out = np.full(k, np.nan)
+    ok_out = ok.copy()
+    tau = np.zeros((nx, top1))
+    dpow = np.zeros(top1)
+    m = np.zeros((p, p))
+    r = np.zeros(p)
+    sc = np.zeros(p)
+    linv = np.zeros((p, p))
+    for row in range(k):
+        if not ok[row]:
+            continue
+        dpow[0] = 1.0
+        for q in range(1, top1):
+            dpow[q] = dpow[q - 1] * d[row]
+        for xi in range(nx):
+            for q in range(top1):
+                acc = 0.0
+                for j in range(q + 1):
+                    acc += binom[q, j] * dpow[q - j] * w[row, xi, j]
+                tau[xi, q] = acc
+        for i in range(p):
+            r[i] = tau[r_x[i], r_q[i]]
+            for j in range(p):
+                m[i, j] = tau[m_x[i, j], m_q[i, j]]
+        good = True
+        for i in range(p):
+            if not m[i, i] > 0.0:
+                good = False
+                break
+            sc[i] = 1.0 / np.sqrt(m[i, i])
+        if not good:
+            ok_out[row] = False
+            continue
+        for i in range(p):
+            for j in range(p):
+                m[i, j] *= sc[i] * sc[j]
+        # Cholesky, in place in the lower triangle: m = L L^T.
+        for j in range(p):
+            s = m[j, j]
+            for c in range(j):
+                s -= m[j, c] * m[j, c]
+            if not s > 1e-14:  # singular to working precision
+                good = False
+                break
+            m[j, j] = np.sqrt(s)
+            for i in range(j + 1, p):
+                s = m[i, j]
+                for c in range(j):
+                    s -= m[i, c] * m[j, c]
+                m[i, j] = s / m[j, j]
+        if not good:
+            ok_out[row] = False
+            continue
+        # L^-1 by forward substitution; (H^T H)^-1 = S L^-T L^-1 S.
+        for c in range(p):
+            for i in range(p):
+                if i < c:
+                    linv[i, c] = 0.0
+                    continue
+                s = 1.0 if i == c else 0.0
+                for j in range(c, i):
+                    s -= m[i, j] * linv[j, c]
+                linv[i, c] = s / m[i, i]
+        xr = 0.0
+        for i in range(p):
+            acc = 0.0
+            for j in range(p):
+                g = 0.0
+                for c in range(max(i, j), p):
+                    g += linv[c, i] * linv[c, j]
+                acc += g * sc[j] * r[j]
+            x_out[row, i] = sc[i] * acc
+            xr += x_out[row, i] * r[i]
+        xr_out[row] = xr
+        for slot, (i, j) in enumerate(((0, 0), (1, 1), (2, 2), (0, 1))):
+            g = 0.0
+            for c in range(max(i, j), p):
+                g += linv[c, i] * linv[c, j]
+            inv_out[row, slot] = sc[i] * sc[j] * g
+    return x_out, inv_out, xr_out, ok_out
