@@ -105,18 +105,6 @@ def window_sums(t, cos_phi, sin_phi, a, bad, i0, i1, anchor, origin, top):
     return out
 
 
-def warm_up() -> None:
-    """Compile (or load from the cache) before the first real data arrives."""
-    t = np.arange(80) * 1e-3
-    phi = t * 100.0
-    i0, i1 = np.array([0, 5], np.int64), np.array([70, 80], np.int64)
-    w = window_sums(t, np.cos(phi), np.sin(phi), np.zeros(80), np.zeros(80), i0, i1, np.zeros(2), 0, 4)
-    ix = np.zeros((3, 3), np.int64)
-    solve_windows(w, np.zeros(2), np.ones(2, np.bool_), ix, ix, ix[0], ix[0], np.ones((5, 5)))
-
-
-
-
 @njit(cache=True, nogil=True)
 def solve_windows(w, d, ok, m_x, m_q, r_x, r_q, binom):
     """The least-squares fit of every window from its sums w (windows, N_BASE, top + 1)
@@ -212,3 +200,13 @@ def solve_windows(w, d, ok, m_x, m_q, r_x, r_q, binom):
                 g += linv[c, i] * linv[c, j]
             inv_out[row, slot] = sc[i] * sc[j] * g
     return x_out, inv_out, xr_out, ok_out
+
+
+def warm_up() -> None:
+    """Compile (or load from the cache) before the first real data arrives."""
+    t = np.arange(80) * 1e-3
+    phi = t * 100.0
+    i0, i1 = np.array([0, 5], np.int64), np.array([70, 80], np.int64)
+    w = window_sums(t, np.cos(phi), np.sin(phi), np.zeros(80), np.zeros(80), i0, i1, np.zeros(2), 0, 4)
+    ix = np.zeros((3, 3), np.int64)
+    solve_windows(w, np.zeros(2), np.ones(2, np.bool_), ix, ix, ix[0], ix[0], np.ones((5, 5)))
