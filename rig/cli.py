@@ -77,8 +77,16 @@ def _motion_and_rig(args):
     return motion, implied or default_rig()
 
 
+def _check_viewer(args) -> None:
+    """--viewer without a display: said before anything (an emulator, a link) is started."""
+    from .viz import has_display
+
+    if getattr(args, "viewer", False) and not has_display():
+        raise UsageError("--viewer needs a display (DISPLAY or WAYLAND_DISPLAY); use --rrd FILE")
+
+
 def _rerun_sink(args, default_rrd: str | None = None):
-    from .viz import RerunSink, has_display
+    from .viz import RerunSink
 
     if getattr(args, "connect", None):
         try:
@@ -86,8 +94,7 @@ def _rerun_sink(args, default_rrd: str | None = None):
         except ValueError as e:
             raise UsageError(str(e)) from e
     if getattr(args, "viewer", False):
-        if not has_display():
-            raise UsageError("--viewer needs a display (DISPLAY or WAYLAND_DISPLAY); use --rrd FILE")
+        _check_viewer(args)
         return RerunSink(spawn=True, memory_limit=args.memory_limit)
     rrd = getattr(args, "rrd", None) or default_rrd
     return RerunSink(save=rrd) if rrd else None
@@ -344,6 +351,7 @@ def cmd_run(args) -> int:
 
     _positive("--duration", args.duration)
     _writable(args.record, args.rrd, args.estimates, args.summary, args.truth_json)
+    _check_viewer(args)
     emulated = None
     clock_t0 = time.monotonic()
     if args.emulate:

@@ -189,6 +189,14 @@ def test_the_console_script_prints_no_traceback(tmp_path):
         assert r.returncode == 2 and want in r.stderr and "Traceback" not in r.stderr, (argv, r.stderr)
 
 
+def test_viewer_without_a_display_is_refused_before_the_rig_starts(capsys, monkeypatch):
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    code, err = _run(["run", "--emulate", "static", "--duration", "1", "--viewer"], capsys)
+    assert code == 2 and "--viewer needs a display" in err, err
+    assert "emulated rig" not in err, err  # nothing was started
+
+
 def test_a_device_with_another_protocol_version_is_named_and_recorded(tmp_path, capsys):
     """A live session over a real pty: a node that speaks protocol 2 sends STATUS and
     SAMPLES; `rig run` names it, says its frames were dropped, and the capture has every
