@@ -224,6 +224,22 @@ def table_rows(results) -> list[dict]:
     return rows
 
 
+LONG_RECORD_S = 1000.0  # ~10x the 10-100 s where a MEMS part's bias instability shows
+
+
+def record_notes(rows: list[dict]) -> list[str]:
+    """What a record is too short to show (the table reads every term it can regardless)."""
+    if not rows:
+        return []
+    d = min(r["duration_s"] for r in rows)
+    if d >= LONG_RECORD_S:
+        return []
+    return [f"note: the shortest series is {d:.0f} s of consecutive valid data: averaging times up to about "
+            f"{d / 10:.2g} s are read with confidence. A MEMS part's bias instability and random walk show at "
+            f"10-100 s and beyond: record at least {LONG_RECORD_S / 60:.0f} min at rest to read them "
+            "(the white-noise terms above hold already)"]  # fmt: skip
+
+
 def _g(x: float) -> str:
     return "—" if not math.isfinite(x) else f"{x:.3g}"
 
@@ -369,5 +385,7 @@ def run(args) -> int:
         expected_white(series, rig)
     rows = write_outputs(analyse(series, args.confidence), out, title)
     print(format_table(rows))
+    for line in record_notes(rows):
+        print(line, file=sys.stderr)
     print(f"-> {out / 'allan.png'}, noise.txt, noise.csv, noise.json, allan.csv", file=sys.stderr)
     return 0

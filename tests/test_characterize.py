@@ -131,7 +131,9 @@ def test_cli_writes_the_plot_and_the_table(tmp_path, capsys):
     assert names[:4] == ["disc x raw", "disc x e1", "disc x e2", "disc x dc"] and names[-3:] == ["wx", "wy", "wz"]
     raw = doc["series"][0]
     assert raw["white"] == pytest.approx(raw["expected_white"], rel=0.05)
-    assert "| disc x raw | VRW" in capsys.readouterr().out
+    got = capsys.readouterr()
+    assert "| disc x raw | VRW" in got.out
+    assert "record at least 17 min at rest" in got.err  # 12 s shows white noise, not bias instability
     # again from the capture it recorded
     assert main(["characterize", str(out / "run.rigcap"), "-o", str(tmp_path / "again")]) == 0
     assert json.loads((tmp_path / "again" / "noise.json").read_text())["series"][0]["white"] == raw["white"]
