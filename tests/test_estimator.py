@@ -12,7 +12,7 @@ import pytest
 from rig.emulator.config import DISC_AXES, PAPER_SENSORS, paper_rig
 from rig.emulator.scenarios import lookup
 from rig.emulator.simulate import simulate
-from rig.estimator.online import OnlineEstimator, _Attitude, _prefix, level_quat, qmul, rotvec_quat
+from rig.estimator.online import OnlineEstimator, _Attitude, level_quat, qmul, rotvec_quat
 from rig.evaluate import truth_at
 from rig.nodes import NodeSamples
 from rig.report import build, replay
@@ -186,15 +186,25 @@ def test_live_saturated_samples_and_gaps_invalidate_their_windows(tmp_path):
 # ---------------------------------------------------------------- attitude pieces
 
 
-def test_prefix_products_use_one_association():
+def test_attitude_does_not_depend_on_how_rows_are_chunked():
     rng = np.random.default_rng(4)
-    inc = rotvec_quat(rng.normal(0, 0.05, (40, 3)))
-    full = _prefix(inc)
-    assert np.array_equal(_prefix(inc[:17]), full[:17])
-    seq = inc[0]
-    for j in range(1, 40):
-        seq = qmul(seq, inc[j])
-    assert np.allclose(full[-1], seq, atol=1e-14)
+    w = rng.normal(0, 0.5, (300, 3))
+    w[40] = np.nan  # a row without a rate: no turn
+    whole = _Attitude()
+    whole.start(np.array([1.0, 0, 0, 0]), np.zeros(3))
+    ref = whole.advance(w, 0.005)
+    for cut in (1, 17, 64, 150):
+        att = _Attitude()
+        att.start(np.array([1.0, 0, 0, 0]), np.zeros(3))
+        parts = [att.advance(w[i:i + cut], 0.005) for i in range(0, len(w), cut)]
+        assert np.array_equal(np.concatenate(parts), ref), cut
+    # up to the row without a rate, the product of the trapezoidal increments, taken the plain way
+    q = np.array([1.0, 0, 0, 0])
+    mid = 0.5 * (np.vstack((np.zeros(3), w[:39])) + w[:40])
+    for m in mid:
+        q = qmul(q, rotvec_quat(m * 0.005))
+    assert np.allclose(ref[39], q / np.linalg.norm(q), atol=1e-14)
+    assert np.all(np.isfinite(ref))
 
 
 def test_attitude_integrates_a_constant_rate_exactly():

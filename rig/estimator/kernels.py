@@ -202,6 +202,45 @@ def solve_windows(w, d, ok, m_x, m_q, r_x, r_q, binom):
     return x_out, inv_out, xr_out, ok_out
 
 
+@njit(cache=True, nogil=True)
+def _qmul(p, q, out):
+    """Hamilton product p q of quaternions w x y z (as online.qmul)."""
+    pw, px, py, pz = p[0], p[1], p[2], p[3]
+    qw, qx, qy, qz = q[0], q[1], q[2], q[3]
+    out[0] = pw * qw - px * qx - py * qy - pz * qz
+    out[1] = pw * qx + px * qw + py * qz - pz * qy
+    out[2] = pw * qy - px * qz + py * qw + pz * qx
+    out[3] = pw * qz + px * qy - py * qx + pz * qw
+
+
+@njit(cache=True, nogil=True)
+def attitude_steps(q_group, p_run, n_run, inc, scan):
+    """Attitude after each increment: q = q_group p, p the product of the group's
+    increments so far, taken in row order; every `scan` rows q becomes the new
+    q_group (renormalised) and p starts again. Returns (attitudes, each normalised;
+    q_group, p_run, n_run after the last row)."""
+    n = inc.shape[0]
+    out = np.empty((n, 4))
+    qg = q_group.copy()
+    p = p_run.copy()
+    tmp = np.empty(4)
+    q = np.empty(4)
+    for i in range(n):
+        _qmul(p, inc[i], tmp)
+        p[:] = tmp
+        n_run += 1
+        _qmul(qg, p, q)
+        norm = np.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+        for c in range(4):
+            out[i, c] = q[c] / norm
+        if n_run == scan:
+            qg[:] = out[i]
+            p[:] = 0.0
+            p[0] = 1.0
+            n_run = 0
+    return out, qg, p, n_run
+
+
 def warm_up() -> None:
     """Compile (or load from the cache) before the first real data arrives."""
     t = np.arange(80) * 1e-3
@@ -210,3 +249,5 @@ def warm_up() -> None:
     w = window_sums(t, np.cos(phi), np.sin(phi), np.zeros(80), np.zeros(80), i0, i1, np.zeros(2), 0, 4)
     ix = np.zeros((3, 3), np.int64)
     solve_windows(w, np.zeros(2), np.ones(2, np.bool_), ix, ix, ix[0], ix[0], np.ones((5, 5)))
+    one = np.array([1.0, 0.0, 0.0, 0.0])
+    attitude_steps(one, one, 0, np.tile(one, (3, 1)), 64)

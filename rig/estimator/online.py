@@ -40,12 +40,13 @@ import numpy as np
 from ..nodes import NodeSamples
 from ..protocol.messages import DeviceInfo
 from .demod import TWO_PI, FourPointResult, _window_sums, cos_sin, four_point, least_squares, unwrap_turns
+from .kernels import attitude_steps
 
 # Body axis -> the (disc axis, component) pairs that see it. Disc about Z sees
 # (X, Y) as (f1, f2); about X sees (Y, Z); about Y sees (Z, X).
 IN_PLANE = {2: (0, 1), 0: (1, 2), 1: (2, 0)}
 AXIS_NAMES = ("x", "y", "z")
-SCAN = 64  # attitude increments combined per group, with a fixed association
+SCAN = 64  # attitude rows per renormalised group (_Attitude)
 
 
 @dataclass
@@ -251,28 +252,20 @@ def level_quat(f: np.ndarray) -> np.ndarray:
     return qmul(qp, qr)
 
 
-def _prefix(x: np.ndarray) -> np.ndarray:
-    """Prefix products x0 x1 ... xj of up to SCAN quaternions, with one fixed association
-    (Hillis-Steele): element j depends only on elements 0..j."""
-    x = x.copy()
-    d = 1
-    while d < SCAN:
-        if d < len(x):
-            x[d:] = qmul(x[:-d], x[d:])
-        d *= 2
-    return x
-
-
 @dataclass
 class _Attitude:
-    """q at grid row k = q0 * prod of increments of rows k0+1..k, in groups of SCAN rows."""
+    """q at grid row k = q_group * (product of the increments since the group began), the
+    product taken row by row in order and renormalised into q_group every SCAN rows
+    (kernels.attitude_steps): the same association however the rows were chunked."""
 
     q_group: np.ndarray | None = None  # attitude before the current group's increments
-    pending: np.ndarray = field(default_factory=lambda: np.zeros((0, 4)))
+    p_run: np.ndarray = field(default_factory=lambda: np.array([1.0, 0.0, 0.0, 0.0]))  # their product so far
+    n_run: int = 0  # rows in the current group
     w_prev: np.ndarray | None = None
 
     def start(self, q0: np.ndarray, w0: np.ndarray) -> None:
-        self.q_group, self.pending, self.w_prev = q0, np.zeros((0, 4)), w0
+        self.q_group, self.w_prev = np.asarray(q0, dtype=np.float64), w0
+        self.p_run, self.n_run = np.array([1.0, 0.0, 0.0, 0.0]), 0
 
     def advance(self, w: np.ndarray, dt: float) -> np.ndarray:
         """Attitude after each row of w (rows in order, each dt after the last)."""
@@ -282,20 +275,9 @@ class _Attitude:
         mid = 0.5 * (w_all[1:] + w_all[:-1])  # trapezoidal rate over each step
         mid = np.where(np.isfinite(mid), mid, 0.0)  # no rate, no turn (the row is marked)
         inc = rotvec_quat(mid * dt)
-        self.w_prev = np.where(np.isfinite(w[-1]), w[-1], self.w_prev)
-        out = np.zeros((len(w), 4))
-        i = 0
-        while i < len(inc):
-            take = min(SCAN - len(self.pending), len(inc) - i)
-            n0 = len(self.pending)
-            self.pending = np.vstack((self.pending, inc[i:i + take]))
-            q = qmul(self.q_group, _prefix(self.pending))
-            out[i:i + take] = q[n0:]
-            if len(self.pending) == SCAN:
-                qg = q[-1]
-                self.q_group, self.pending = qg / np.linalg.norm(qg), np.zeros((0, 4))
-            i += take
-        return out / np.linalg.norm(out, axis=1, keepdims=True)
+        self.w_prev = w[-1]  # NaN too: the step after a row without a rate is no turn, however chunked
+        out, self.q_group, self.p_run, self.n_run = attitude_steps(self.q_group, self.p_run, self.n_run, inc, SCAN)
+        return out
 
 
 class OnlineEstimator:
