@@ -23,7 +23,8 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..protocol.messages import ANGLE_COUNTS
-from .kernels import solve_windows, window_sums
+from .kernels import solve_windows, table_cos_sin, window_sums
+from .kernels import unwrap_turns as _unwrap_kernel
 
 TWO_PI = 2.0 * math.pi
 HALF_PI = 0.5 * math.pi
@@ -35,29 +36,15 @@ def unwrap_turns(angle: np.ndarray, t: np.ndarray, prev_angle: float | None = No
     """Whole turns N per sample, so that angle + 2 pi N is continuous (N integer: exact,
     so the phase is the same however the samples were chunked).
 
-    Across a gap longer than a quarter turn the number of whole turns is
-    taken from `rate_hint` (rad/s) times the gap; without a hint the
-    nearest-branch rule applies.
+    Each step takes the nearest branch; across a gap longer than a quarter turn
+    the number of whole turns is taken from `rate_hint` (rad/s) times the gap
+    (kernels.unwrap_turns).
     """
-    n = len(angle)
-    if prev_angle is None:  # the first sample keeps prev_turns
-        raw, dt = angle[1:] - angle[:-1], t[1:] - t[:-1]
-    else:  # steps from the previous sample into each
-        raw, dt = np.empty(n), np.empty(n)
-        if n:
-            raw[0], dt[0] = angle[0] - prev_angle, t[0] - prev_t
-            np.subtract(angle[1:], angle[:-1], out=raw[1:])
-            np.subtract(t[1:], t[:-1], out=dt[1:])
-    d = (raw + math.pi) % TWO_PI - math.pi  # nearest branch, (-pi, pi]
-    if rate_hint is not None and len(d):
-        expect = rate_hint * dt
-        far = np.abs(expect) > HALF_PI
-        if far.any():
-            d[far] += TWO_PI * np.round((expect[far] - d[far]) / TWO_PI)
-    wraps = np.rint((d - raw) / TWO_PI).astype(np.int64)
-    turns = np.full(n, prev_turns, dtype=np.int64)
-    turns[n - len(wraps):] += np.cumsum(wraps)
-    return turns
+    angle, t = np.asarray(angle, dtype=np.float64), np.asarray(t, dtype=np.float64)
+    has_prev = prev_angle is not None
+    return _unwrap_kernel(angle, t, float(prev_angle) if has_prev else 0.0,
+                          float(prev_t) if has_prev and prev_t is not None else 0.0, int(prev_turns), has_prev,
+                          math.nan if rate_hint is None else float(rate_hint))  # fmt: skip
 
 
 def unwrap(angle: np.ndarray, t: np.ndarray, prev_phase: float | None = None,
@@ -80,13 +67,9 @@ def cos_sin(angle: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """cos and sin of encoder angles (rad). Angles that are whole encoder counts (as every
     decoded sample's is) are looked up in a table of the same values, ~15x faster than
     evaluating them; any other angle is evaluated."""
-    k = angle * (ANGLE_COUNTS / TWO_PI)
-    counts = np.rint(k)
-    if len(k) and np.all(np.abs(k - counts) < 1e-6) and counts.min() >= 0 and counts.max() < ANGLE_COUNTS:
-        cos_t, sin_t = _trig_table()
-        idx = counts.astype(np.intp)
-        return cos_t[idx], sin_t[idx]
-    return np.cos(angle), np.sin(angle)
+    angle = np.asarray(angle, dtype=np.float64)
+    c, s, ok = table_cos_sin(angle, ANGLE_COUNTS / TWO_PI, *_trig_table())
+    return (c, s) if ok else (np.cos(angle), np.sin(angle))
 
 
 # Model columns: (g, m) = g(phi) * tau^m, g in {c, s, 1}; tau = time from the window centre.

@@ -241,6 +241,47 @@ def attitude_steps(q_group, p_run, n_run, inc, scan):
     return out, qg, p, n_run
 
 
+@njit(cache=True, nogil=True)
+def unwrap_turns(angle, t, prev_angle, prev_t, prev_turns, has_prev, rate_hint):
+    """Whole turns per sample (demod.unwrap_turns; rate_hint NaN: none), integers: exact."""
+    n = len(angle)
+    out = np.empty(n, np.int64)
+    turns = prev_turns
+    two_pi = 2.0 * np.pi
+    for i in range(n):
+        if i == 0 and not has_prev:
+            out[0] = turns
+            continue
+        a0, t0 = (prev_angle, prev_t) if i == 0 else (angle[i - 1], t[i - 1])
+        raw = angle[i] - a0
+        d = (raw + np.pi) % two_pi - np.pi  # nearest branch, (-pi, pi]
+        if rate_hint == rate_hint:  # a hint: across a long gap the turns come from it
+            expect = rate_hint * (t[i] - t0)
+            if abs(expect) > 0.5 * np.pi:
+                d += two_pi * np.round((expect - d) / two_pi)
+        turns += np.int64(np.rint((d - raw) / two_pi))
+        out[i] = turns
+    return out
+
+
+@njit(cache=True, nogil=True)
+def table_cos_sin(angle, scale, cos_t, sin_t):
+    """cos and sin of angles that are whole table steps (angle * scale an integer index
+    to within 1e-6); ok False (and nothing else to trust) if one is not."""
+    n = len(angle)
+    c = np.empty(n)
+    s = np.empty(n)
+    m = len(cos_t)
+    for i in range(n):
+        k = angle[i] * scale
+        j = np.rint(k)
+        if not (abs(k - j) < 1e-6 and 0 <= j < m):
+            return c, s, False
+        c[i] = cos_t[np.int64(j)]
+        s[i] = sin_t[np.int64(j)]
+    return c, s, True
+
+
 def warm_up() -> None:
     """Compile (or load from the cache) before the first real data arrives."""
     t = np.arange(80) * 1e-3
@@ -251,3 +292,5 @@ def warm_up() -> None:
     solve_windows(w, np.zeros(2), np.ones(2, np.bool_), ix, ix, ix[0], ix[0], np.ones((5, 5)))
     one = np.array([1.0, 0.0, 0.0, 0.0])
     attitude_steps(one, one, 0, np.tile(one, (3, 1)), 64)
+    unwrap_turns(phi, t, 0.0, 0.0, 0, True, 100.0)
+    table_cos_sin(phi % (2 * np.pi), 1.0, np.zeros(8), np.zeros(8))
