@@ -2,8 +2,14 @@
 
 Layout (little-endian):
 
-    file   = magic "RIGCAP" 0x00 0x01, u32 n, n bytes of JSON metadata, records...
+    file   = magic "RIGCAP" 0x00 0x02, u32 n, n bytes of JSON metadata, records...
     record = u8 kind, u8 channel, u16 length, f64 t_host, payload[length], u32 crc
+
+The magic's last two bytes are the format version, 0.2. Version 0.1 differs
+only in CAN_RX records: 0.2 added each frame's receive stamp (python-can's
+`Message.timestamp`, flag FLAG_STAMP in rig/transport/can_link.py), which
+times CAN reassembly in replay as it did live. This rig reads both; older
+rigs refuse 0.2 (they would take the stamp for frame data).
 
 `crc` is CRC-32 (zlib) over the record's header and payload. Each record is
 written whole and flushed, so a killed process leaves a file that reads back
@@ -22,7 +28,8 @@ from enum import IntEnum
 from pathlib import Path
 from typing import BinaryIO
 
-MAGIC = b"RIGCAP\x00\x01"
+MAGIC = b"RIGCAP\x00\x02"  # what this rig writes
+READS = (b"RIGCAP\x00\x01", MAGIC)  # what it reads
 REC = struct.Struct("<BBHd")
 CRC = struct.Struct("<I")
 MAX_CHUNK = 0xFFFF
@@ -31,7 +38,7 @@ MAX_CHUNK = 0xFFFF
 class Kind(IntEnum):
     UART_RX = 1  # bytes read from a serial port
     UART_TX = 2  # bytes the host sent (UART wire bytes)
-    CAN_RX = 3  # one CAN frame: u32 id, u8 flags, data (rig/transport/can_link.py)
+    CAN_RX = 3  # one CAN frame: u32 id, u8 flags, [f64 stamp], data (rig/transport/can_link.py)
     EVENT = 4  # JSON: connect, disconnect, gap, note
     CAN_TX = 5  # one message the host sent over CAN (message bytes)
 
@@ -94,9 +101,9 @@ class CaptureReader:
                 raise CaptureError(f"{self.path}: not a rig capture (bad magic)")
             if len(magic) < len(MAGIC):
                 raise CaptureError(f"{self.path}: truncated in its header ({len(magic)} bytes)")
-            if magic != MAGIC:
+            if magic not in READS:
                 raise CaptureError(
-                    f"{self.path}: capture format {magic[6]}.{magic[7]}, this rig reads 0.1"
+                    f"{self.path}: capture format {magic[6]}.{magic[7]}, this rig reads 0.1 to {MAGIC[6]}.{MAGIC[7]}"
                 )
             size = fh.read(4)
             if len(size) < 4:

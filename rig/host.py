@@ -36,7 +36,7 @@ from .capture import CaptureWriter, Kind
 from .pipeline import Pipeline
 from .protocol.messages import BROADCAST_NODE, Ack, AckResult, Calibration, Command, Opcode, TimesyncReq, encode
 from .protocol.messages import VERSION as PROTOCOL_VERSION
-from .transport.can_link import CanLink, CanLinkError, frame_flags, pack_frame
+from .transport.can_link import CanLink, CanLinkError, frame_flags, frame_stamp, pack_frame
 from .transport.serial_link import MultiSerialLink, SerialLink, SerialLinkError
 
 STATUS_LINE_PERIOD = 0.5
@@ -253,7 +253,9 @@ class Receiver:
             for channel, chunk in data if isinstance(data, list) else [(0, data)]:
                 self._offer(("uart", t, channel, chunk), len(chunk), [(Kind.UART_RX, channel, chunk)])
         else:
-            frames = [(m.arbitration_id, frame_flags(m), bytes(m.data)) for m in data]
+            # Each frame keeps python-can's receive stamp: reassembly is timed on arrival, not
+            # on this read (a reader stalled between two frames of a message must not lose it).
+            frames = [(m.arbitration_id, frame_flags(m), bytes(m.data), frame_stamp(m)) for m in data]
             self._offer(("can", t, 0, frames), len(frames), [(Kind.CAN_RX, 0, pack_frame(m)) for m in data])
 
     def _offer(self, item, units: int, records: list) -> None:

@@ -68,15 +68,18 @@ class Pipeline:
             dec = self.uart_decoders[channel] = UartDecoder()
         self._process(dec.feed(data, t_host), t_host)
 
-    def feed_can(self, frames: list[tuple[int, int, bytes]], t_host: float) -> None:
-        """CAN frames as (arbitration id, capture flags, data), all received at t_host."""
+    def feed_can(self, frames: list[tuple], t_host: float) -> None:
+        """CAN frames of one read at t_host, as (arbitration id, capture flags, data[, stamp]):
+        `stamp` is the interface's receive stamp (python-can's `Message.timestamp`), which
+        times the reassembly (`rig.protocol.can.ArrivalClock`); without one, t_host does."""
         if self.can_decoder is None:
             self.can_decoder = CanDecoder()
         dec = self.can_decoder
         received = []
-        for can_id, flags, data in frames:
-            got = dec.feed_frame(can_id, data, t_host, extended=bool(flags & FLAG_EXT),
-                                 remote=bool(flags & FLAG_RTR), error=bool(flags & FLAG_ERR))  # fmt: skip
+        for can_id, flags, data, *stamp in frames:
+            got = dec.feed_frame(can_id, data, t_host, stamp=stamp[0] if stamp else math.nan,
+                                 extended=bool(flags & FLAG_EXT), remote=bool(flags & FLAG_RTR),
+                                 error=bool(flags & FLAG_ERR))  # fmt: skip
             if got is not None:
                 received.append(got)
         self._process(received, t_host)
@@ -200,12 +203,14 @@ def replay_records(pipeline: Pipeline, records, progress=None) -> None:
     """Feed capture records through the pipeline as the live run fed them.
 
     CAN frames recorded one per record with the same receive time were one
-    read: they go in together, as they did live.
+    read: they go in together, as they did live, with the receive stamps the
+    records carry (capture format 0.2; none in 0.1 captures, whose frames are
+    timed by their read, as they were live).
     """
     from .capture import Kind
     from .transport.can_link import unpack_frame
 
-    can_batch: list[tuple[int, int, bytes]] = []
+    can_batch: list[tuple[int, int, bytes, float]] = []
     can_t = math.nan
     n = len(records)
     for i, rec in enumerate(records):

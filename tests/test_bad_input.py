@@ -46,7 +46,7 @@ def _files(tmp):
     }
     for name, text in out.items():
         (tmp / name).write_text(text)
-    (tmp / "future.rigcap").write_bytes(b"RIGCAP\x00\x02" + b"\x02\x00\x00\x00{}")
+    (tmp / "future.rigcap").write_bytes(b"RIGCAP\x00\x03" + b"\x02\x00\x00\x00{}")
     (tmp / "short.rigcap").write_bytes(b"RIGCAP\x00\x01\x10")
     (tmp / "badmeta.rigcap").write_bytes(b"RIGCAP\x00\x01" + b"\x05\x00\x00\x00{bad}")
     return tmp
@@ -90,7 +90,7 @@ CASES = [
     ("replay {tmp}/x.rigcap --raw-uart {tmp}/x.bin", "replay needs one of"),
     ("replay {tmp}/missing.rigcap", "missing.rigcap: no such file"),
     ("replay {tmp}/notacapture.rigcap", "not a rig capture"),
-    ("replay {tmp}/future.rigcap", "capture format 0.2, this rig reads 0.1"),
+    ("replay {tmp}/future.rigcap", "capture format 0.3, this rig reads 0.1 to 0.2"),
     ("replay {tmp}/short.rigcap", "short.rigcap"),
     ("replay {tmp}/badmeta.rigcap", "metadata is damaged"),
     ("replay --raw-uart {tmp}/missing.bin", "missing.bin: no such file"),
@@ -182,7 +182,7 @@ def test_every_bad_input_gets_a_clear_error(tmp_path, capsys, monkeypatch):
 def test_the_console_script_prints_no_traceback(tmp_path):
     """The real entry point, as a shell runs it (one case per kind of input)."""
     _files(tmp_path)
-    for argv, want in ((["replay", str(tmp_path / "future.rigcap")], "capture format 0.2"),
+    for argv, want in ((["replay", str(tmp_path / "future.rigcap")], "capture format 0.3"),
                        (["run", "--serial", str(tmp_path / "ttyNOPE"), "--duration", "1"], "cannot open serial port"),
                        (["simulate", "--duration", "x", "--out", "y"], "invalid float value")):  # fmt: skip
         r = subprocess.run([sys.executable, "-m", "rig.cli", *argv], capture_output=True, text=True, timeout=120)

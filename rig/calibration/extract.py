@@ -77,8 +77,9 @@ class _Collector:
 
     def feed_can(self, frames, t_host: float) -> None:
         self.can = self.can or CanDecoder()
-        got = [self.can.feed_frame(i, d, t_host, extended=bool(f & FLAG_EXT), remote=bool(f & FLAG_RTR),
-                                   error=bool(f & FLAG_ERR)) for i, f, d in frames]  # fmt: skip
+        got = [self.can.feed_frame(i, d, t_host, stamp=s[0] if s else math.nan, extended=bool(f & FLAG_EXT),
+                                   remote=bool(f & FLAG_RTR), error=bool(f & FLAG_ERR))
+               for i, f, d, *s in frames]  # fmt: skip
         self._process([g for g in got if g is not None], t_host)
 
     def _process(self, received, t_host: float) -> None:

@@ -66,6 +66,10 @@ HOST_TO_NODE_TYPES = frozenset({MsgType.TIMESYNC_REQ, MsgType.COMMAND})  # SPEC 
 
 REASSEMBLY_TIMEOUT = 0.1  # s of host time without a frame on an identifier (SPEC 6.4)
 MAX_TRANSFERS = 4096  # identifiers tracked at once; the least recently active is evicted beyond
+# ArrivalClock: mapping an interface's receive stamps onto the host's clock.
+STAMP_DRIFT = 1e-3  # s/s the stamp-to-host offset may rise on its own (clock rates differ; NTP slews <= 500 ppm)
+STAMP_BACKSTEP = 0.01  # s a stamp may go back (jitter) before the map is re-anchored (a clock step, a new bus)
+STAMP_MAX_LAG = 1.0  # s a mapped time may trail its read time before the map is re-anchored
 
 
 class CanId(NamedTuple):
@@ -145,6 +149,60 @@ def segment(message: bytes, fd: bool, *, can_id: int | None = None) -> list[Fram
     return out
 
 
+class ArrivalClock:
+    """When each frame arrived, on the host's clock, from the interface's receive stamps.
+
+    python-can stamps every frame (`Message.timestamp`) as it arrives, in the
+    interface's own time base (`time.time()` for virtual, slcan and socketcand,
+    the kernel's or the adapter's clock for socketcan, PCAN, ...; 0.0 from
+    some). The host reads frames later, whenever its reader gets to them, and
+    times a read on its own clock (monotonic, session-relative). Reassembly
+    (SPEC 6.4) must judge arrival, not reading: a reader stalled for more than
+    the timeout between two frames of one message must not lose it.
+
+    The map keeps the stamps' frame-to-frame differences and anchors them to
+    the read times: a frame arrived at `stamp + offset`, with `offset` the
+    least `read time - stamp` seen (the reader's shortest delay), allowed to
+    rise by STAMP_DRIFT s per s of host time so that clocks running at
+    different rates do not pull the map ever further behind. It is never later
+    than the frame's read time, and never earlier than the previous frame's
+    mapped time (stamps that jitter back do not run time backwards). A stamp
+    that steps back by more than STAMP_BACKSTEP (the interface's clock was
+    set, a reopened bus with another time base) or that would put the frame
+    more than STAMP_MAX_LAG before its read re-anchors the map at the read
+    time. A frame with no usable stamp (absent: NaN; 0.0 or negative, as some
+    interfaces and logs give) takes its read time, as do all frames without a
+    read time (NaN: then no timeout applies at all).
+
+    The map depends only on the (stamp, read time) sequence, so a replay that
+    feeds the recorded stamps and read times maps every frame as live did.
+    """
+
+    __slots__ = ("offset", "stamp", "t_read", "t")
+
+    def __init__(self) -> None:
+        self.offset = math.nan  # host time - stamp
+        self.stamp = math.nan  # the last usable stamp
+        self.t_read = math.nan  # its read time
+        self.t = -math.inf  # its mapped time
+
+    def map(self, stamp: float, t_read: float) -> float:
+        """The arrival time, on the read times' clock, of a frame stamped `stamp` and read at `t_read`."""
+        if not 0.0 < stamp < math.inf or not math.isfinite(t_read):
+            return t_read
+        lag = t_read - stamp  # this frame's offset if it had been read the moment it arrived
+        off = self.offset
+        if math.isnan(off) or stamp < self.stamp - STAMP_BACKSTEP:
+            off = lag
+        else:
+            off = min(off + STAMP_DRIFT * max(t_read - self.t_read, 0.0), lag)
+            if lag - off > STAMP_MAX_LAG:
+                off = lag
+        t = min(max(stamp + off, self.t), t_read)
+        self.offset, self.stamp, self.t_read, self.t = off, stamp, t_read, t
+        return t
+
+
 class CanFrameLike(Protocol):
     """What `CanDecoder.feed_can` reads from a frame (python-can's `can.Message` has all of it)."""
 
@@ -196,6 +254,7 @@ class CanDecoder(VerdictCounts):
         self.frames_dropped = 0
         self.unknown_versions: dict[int, int] = {}  # node -> version seen
         self.last_error = ""
+        self.arrival = ArrivalClock()  # frames' stamps -> arrival times, for the reassembly timeout
 
     def pending(self) -> int:
         """Frames held in messages still being reassembled."""
@@ -213,11 +272,14 @@ class CanDecoder(VerdictCounts):
         return out
 
     def feed_can(self, msgs: Iterable[CanFrameLike], t_host: float | None = None) -> list[Received]:
-        """python-can messages; host time is each message's `timestamp` unless `t_host` is given."""
+        """python-can messages. Without `t_host`, each message's `timestamp` is its host time
+        (a log); with it, they were read at `t_host` and their timestamps are receive stamps
+        in the interface's time base (`ArrivalClock`)."""
         out: list[Received] = []
         for m in msgs:
             got = self.feed_frame(
                 m.arbitration_id, bytes(m.data), m.timestamp if t_host is None else t_host,
+                stamp=math.nan if t_host is None else (m.timestamp or math.nan),
                 extended=m.is_extended_id, remote=m.is_remote_frame, error=m.is_error_frame,
             )  # fmt: skip
             if got is not None:
@@ -230,12 +292,20 @@ class CanDecoder(VerdictCounts):
         data: bytes | bytearray | memoryview,
         t_host: float = math.nan,
         *,
+        stamp: float = math.nan,
         extended: bool = True,
         remote: bool = False,
         error: bool = False,
     ) -> Received | None:
-        """One frame; returns the message it completes, if any."""
+        """One frame read at host time `t_host`; returns the message it completes, if any.
+
+        `stamp`: the interface's receive stamp of the frame (python-can's `Message.timestamp`,
+        in its own time base). The reassembly timeout is judged on the arrival time
+        `ArrivalClock` makes of it and `t_host` (`t_host` itself without a stamp); a
+        completed message is stamped `t_host`, as a UART message is stamped its read.
+        """
         self.frames_in += 1
+        t_rx = self.arrival.map(stamp, t_host)
         data = bytes(data)
         size = len(data)
         if error:
@@ -244,10 +314,10 @@ class CanDecoder(VerdictCounts):
         if not extended or remote or size not in FRAME_SIZES or parse_id(can_id) is None:
             self._frame_verdict("foreign", f"frame 0x{can_id:x}, {size} bytes: not of this protocol")
             return None
-        self.expire(t_host)  # O(1) unless something expired: the oldest identifier comes first
+        self.expire(t_rx)  # O(1) unless something expired: the oldest identifier comes first
         key = can_id << 1 | (size == FD_FRAME)
         rx = self._rx.get(key)
-        if rx is not None and t_host - rx.t_last > self.timeout:
+        if rx is not None and t_rx - rx.t_last > self.timeout:
             self._drop_state(key, rx)
             rx = None
         if rx is None:
@@ -257,7 +327,7 @@ class CanDecoder(VerdictCounts):
                 self._drop_state(old_key, old)
         else:
             self._rx.move_to_end(key)
-        rx.t_last = t_host
+        rx.t_last = t_rx
         if data == rx.last:
             self._frame_verdict("duplicate", f"frame 0x{can_id:x} repeated")
             return None

@@ -8,6 +8,7 @@ go to `can.Bus`; left out, python-can reads its own configuration file
 from __future__ import annotations
 
 import logging
+import math
 import socket
 import struct
 
@@ -19,9 +20,13 @@ from .can_errors import ControllerState
 READ_TIMEOUT_S = 0.02
 MAX_FRAMES_PER_READ = 4096
 CONNECT_PROBE_S = 1.0  # socketcand: is the server there at all (python-can would retry for 10 s)
-# Capture record of one frame: u32 id, u8 flags, data.
+# Capture record of one frame (Kind.CAN_RX): u32 id, u8 flags, [f64 stamp if flags & FLAG_STAMP], data.
+# The stamp is python-can's Message.timestamp, as the interface gave it (capture format 0.2;
+# 0.1 captures have no stamps).
 CAN_RECORD = struct.Struct("<IB")
+CAN_STAMP = struct.Struct("<d")
 FLAG_EXT, FLAG_FD, FLAG_BRS, FLAG_ERR, FLAG_RTR = 1, 2, 4, 8, 16
+FLAG_STAMP = 32  # capture records only: a receive stamp follows the flags
 
 
 class CanLinkError(OSError):
@@ -34,13 +39,27 @@ def frame_flags(m: can.Message) -> int:
             | (FLAG_RTR if m.is_remote_frame else 0))  # fmt: skip
 
 
+def frame_stamp(m: can.Message) -> float:
+    """python-can's receive stamp of a frame, NaN when an interface gives none."""
+    try:
+        return float(m.timestamp)
+    except (TypeError, ValueError):
+        return math.nan
+
+
 def pack_frame(m: can.Message) -> bytes:
-    return CAN_RECORD.pack(m.arbitration_id, frame_flags(m)) + bytes(m.data)
+    """A received frame's capture record, with its receive stamp."""
+    return (CAN_RECORD.pack(m.arbitration_id, frame_flags(m) | FLAG_STAMP) + CAN_STAMP.pack(frame_stamp(m))
+            + bytes(m.data))  # fmt: skip
 
 
-def unpack_frame(payload: bytes) -> tuple[int, int, bytes]:
+def unpack_frame(payload: bytes) -> tuple[int, int, bytes, float]:
+    """(id, flags, data, stamp) of a capture record; stamp NaN when it has none (format 0.1)."""
     can_id, flags = CAN_RECORD.unpack_from(payload, 0)
-    return can_id, flags, payload[CAN_RECORD.size :]
+    if not flags & FLAG_STAMP:
+        return can_id, flags, payload[CAN_RECORD.size :], math.nan
+    (stamp,) = CAN_STAMP.unpack_from(payload, CAN_RECORD.size)
+    return can_id, flags & ~FLAG_STAMP, payload[CAN_RECORD.size + CAN_STAMP.size :], stamp
 
 
 class CanLink:
