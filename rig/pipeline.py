@@ -14,6 +14,7 @@ from typing import Any
 
 import numpy as np
 
+from .estimator.kernels import warm_up
 from .estimator.online import Estimates, OnlineEstimator
 from .nodes import NodeTracker
 from .protocol.can import CanDecoder
@@ -52,6 +53,9 @@ class Pipeline:
     calibration: Any = None  # a rig.calibration CalibrationFile: replaces the nodes' DEVICE_INFO constants
 
     def __post_init__(self) -> None:
+        # The estimator's compiled loops: loaded (or, on a machine's first run, compiled) now,
+        # before a live link delivers data, not on the first block of samples.
+        warm_up()
         # One framing decoder per serial port (channel): one port per disc, or one shared.
         self.uart_decoders: dict[int, UartDecoder] = {0: self.decoder}
         self.can_decoder: CanDecoder | None = None

@@ -282,8 +282,15 @@ def table_cos_sin(angle, scale, cos_t, sin_t):
     return c, s, True
 
 
+_warm = False
+
+
 def warm_up() -> None:
     """Compile (or load from the cache) before the first real data arrives."""
+    global _warm
+    if _warm:
+        return
+    _warm = True
     t = np.arange(80) * 1e-3
     phi = t * 100.0
     i0, i1 = np.array([0, 5], np.int64), np.array([70, 80], np.int64)
