@@ -399,3 +399,12 @@ def test_live_refuses_without_a_rig(tmp_path, capsys):
     assert "give each procedure once" in capsys.readouterr().err
     assert main(["calibrate", "--record-static", str(tmp_path / "no" / "s.rigcap"), "--serial", "/dev/null"]) == 2
     assert "does not exist" in capsys.readouterr().err
+
+
+def test_emulate_without_dir_says_its_captures_were_not_kept(tmp_path):
+    out = tmp_path / "cal.toml"
+    assert main(["calibrate", "--emulate", "-o", str(out)]) == 0
+    caps = calfile.read(out).provenance["capture"]
+    assert [c["procedure"] for c in caps] == ["static", "sweep"]
+    for c in caps:  # not a path into a deleted temporary folder
+        assert c["path"].startswith("emulated, not kept (--dir DIR keeps it): ") and len(c["sha256"]) == 64, c

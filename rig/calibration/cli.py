@@ -188,7 +188,10 @@ def _emulate(args):
         args.dir.mkdir(parents=True, exist_ok=True)
         return record_and_fit(args.dir)
     with tempfile.TemporaryDirectory() as tmp:
-        return record_and_fit(tmp)
+        cal = record_and_fit(tmp)
+    for c in cal.provenance["capture"]:  # its folder is gone: say so, not where it was (the hash stays)
+        c["path"] = f"emulated, not kept (--dir DIR keeps it): {Path(c['path']).name}"
+    return cal
 
 
 def _link(args):
