@@ -168,7 +168,7 @@ def test_cli(bench, tmp_path, capsys):
     _, _, _, out, static, sweep = bench
     cal = tmp_path / "cal.toml"
     assert main(["calibrate", "--static", str(static), "--sweep", str(sweep), "-o", str(cal)]) == 0
-    assert "radius_m" in capsys.readouterr().out and cal.is_file()
+    assert "radius (mm)" in capsys.readouterr().out and cal.is_file()
     assert main(["replay", str(out / "sway.rigcap"), "--calibration", str(cal), "--estimates",
                  str(tmp_path / "e.csv")]) == 0  # fmt: skip
     # errors: exit 2, a message naming what is wrong

@@ -21,8 +21,10 @@ import tempfile
 from pathlib import Path
 
 G_STANDARD = 9.80665  # as rig.emulator.motion.G (not imported: the parser must load light)
-SHOWN = {"radius_m": (1e3, "mm"), "mount_angle_rad": (57.29577951308232, "deg"), "tilt_rad": (57.29577951308232, "deg"),
-         "delay_s": (1e3, "ms"), "scale_factor": (1.0, ""), "bias": (1.0, "m/s^2")}  # fmt: skip
+# The summary's columns: each value of the file (SI units there) by its name, scale and unit shown.
+SHOWN = {"radius_m": ("radius", 1e3, "mm"), "mount_angle_rad": ("mount angle", 57.29577951308232, "deg"),
+         "tilt_rad": ("tilt", 57.29577951308232, "deg"), "delay_s": ("delay", 1e3, "ms"),
+         "scale_factor": ("scale factor", 1.0, ""), "bias": ("bias", 1.0, "m/s²")}  # fmt: skip
 INFO_WAIT_S = 2.0  # after SET_CALIBRATION's ACK, for the DEVICE_INFO that reports it
 
 
@@ -144,9 +146,10 @@ def run(args) -> int:
 def summary(cal) -> str:
     from .procedures import PARAMS
 
-    lines = [f"{'node':<6}{'axis':<5}" + "".join(f"{k + (' ' + u if u else ''):>24}" for k, (_, u) in SHOWN.items())]
+    lines = [f"{'node':<6}{'axis':<5}" + "".join(f"{label + (f' ({u})' if u else ''):>24}"
+                                               for label, _, u in SHOWN.values())]  # fmt: skip
     for n in sorted(cal.nodes.values(), key=lambda n: n.node):
-        cells = "".join(f"{n.value[k] * s:>13.5g} ±{n.sigma[k] * s:<9.2g}" for k, (s, _) in SHOWN.items())
+        cells = "".join(f"{n.value[k] * s:>13.5g} ±{n.sigma[k] * s:<9.2g}" for k, (_, s, _) in SHOWN.items())
         lines.append(f"{n.node:<6}{n.axis:<5}{cells}")
     assert set(SHOWN) == set(PARAMS)
     table = [n for n in sorted(cal.nodes.values(), key=lambda n: n.node) if "rate_scale" in n.diagnostics]
