@@ -85,6 +85,17 @@ def _check_viewer(args) -> None:
         raise UsageError("--viewer needs a display (DISPLAY or WAYLAND_DISPLAY); use --rrd FILE")
 
 
+def _prepare_estimator() -> None:
+    """Load the estimator's compiled kernels (a machine's first run compiles them, ~10 s)."""
+    from .estimator.kernels import warm_up
+
+    t = time.monotonic()
+    warm_up()
+    if time.monotonic() - t > 2.0:
+        print(f"compiled the estimator's kernels in {time.monotonic() - t:.0f} s (once per machine: cached)",
+              file=sys.stderr)  # fmt: skip
+
+
 def _rerun_sink(args, default_rrd: str | None = None):
     from .viz import RerunSink
 
@@ -352,6 +363,7 @@ def cmd_run(args) -> int:
     _positive("--duration", args.duration)
     _writable(args.record, args.rrd, args.estimates, args.summary, args.truth_json)
     _check_viewer(args)
+    _prepare_estimator()  # before a rig or link starts: the stall would be a gap in the data
     emulated = None
     clock_t0 = time.monotonic()
     if args.emulate:

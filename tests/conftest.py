@@ -2,6 +2,15 @@ import numpy as np
 import pytest
 
 
+@pytest.fixture(scope="session", autouse=True)
+def _compiled_kernels():
+    """The estimator's numba kernels compiled (a fresh clone's first run) or loaded once, before
+    any test: not inside a test that times a live link."""
+    from rig.estimator.kernels import warm_up
+
+    warm_up()
+
+
 @pytest.fixture
 def rng():
     return np.random.default_rng(1234)
