@@ -184,7 +184,7 @@ class _DiscBuffer:
     a_ref: float | None = None  # fixed offset for the sums: same result however chunked
     last_angle: float | None = None  # the newest raw encoder angle, its whole turns and time
     last_turns: int = 0
-    last_t: float | None = None  # kept when a trim empties the buffer (a disc that lagged)
+    last_t_dev: float | None = None  # ... on the node's clock; kept when a trim empties the buffer
     cal: _Cal = field(default_factory=_Cal)
     fp_t: np.ndarray = field(default_factory=lambda: np.zeros(0))  # recent four-point sums (t, s, wd)
     fp_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
@@ -337,13 +337,15 @@ class OnlineEstimator:
             return
         if buf.a_ref is None:
             buf.a_ref = float(ns.accel[0])
-        prev_t = buf.last_t
+        # Unwrapped, and the rate that guides it across gaps measured, on the node's own clock:
+        # host times bunch up in a backlog (a host joining a streaming rig) and the turns a
+        # gap held would be miscounted, a disc rate 2 pi / window off in every window over it.
         hint = buf.rate if math.isfinite(buf.rate) else None
-        turns = unwrap_turns(ns.angle, ns.t, buf.last_angle, buf.last_turns, prev_t, hint)
-        buf.last_angle, buf.last_turns, buf.last_t = float(ns.angle[-1]), int(turns[-1]), float(ns.t[-1])
+        turns = unwrap_turns(ns.angle, ns.t_dev, buf.last_angle, buf.last_turns, buf.last_t_dev, hint)
+        buf.last_angle, buf.last_turns, buf.last_t_dev = float(ns.angle[-1]), int(turns[-1]), float(ns.t_dev[-1])
         phase = ns.angle + TWO_PI * turns
         buf.samples.append(ns.t, ns.t_dev, phase, ns.accel, ns.bad, cos_sin(ns.angle))
-        t, ph = buf.t, buf.phase
+        t, ph = buf.samples.t_dev, buf.phase
         n = min(len(t), 64)
         if n >= 2 and t[-1] > t[-n]:
             buf.rate = float((ph[-1] - ph[-n]) / (t[-1] - t[-n]))
