@@ -56,9 +56,16 @@ class Series:
     values: np.ndarray
     expected_white: float = math.nan  # from the emulator's configuration, when known
     # Below this averaging time the series is smoothed by the estimator's window (a demodulated or
-    # fused value is a fit over `turns` revolutions): its curve falls under the white line there,
-    # so the noise terms are read only at and past it (0 for raw samples).
+    # fused value is a fit over `turns` revolutions), or for raw samples by the part's output filter
+    # (RAW_TAU_MIN_SAMPLES): its curve falls under the white line there, so the noise terms are read
+    # only at and past it.
     tau_min: float = 0.0
+
+
+# A part's output low-pass (ADXL355: corner ODR/4) correlates its samples over a few periods, so
+# the raw curve reaches the white line only past them: read from 32 samples (the emulator's filter
+# spans 33), not from 1 (then the term came out 3-4 % low; white samples read the same either way).
+RAW_TAU_MIN_SAMPLES = 32
 
 
 class _RecordingEstimator(OnlineEstimator):
@@ -130,7 +137,8 @@ def capture_series(
         windows.append(window)
         name = f"disc {AXIS_NAMES[axis]}"
         out.append(Series(f"{name} raw", "raw", "accel", "m/s²", 1.0 / info.odr_hz,
-                          longest_finite_run(_harmonic_residual(phase, a, bad))))  # fmt: skip
+                          longest_finite_run(_harmonic_residual(phase, a, bad)),
+                          tau_min=RAW_TAU_MIN_SAMPLES / info.odr_hz))  # fmt: skip
         t_out = np.arange(math.ceil(t[0] / dt_out), math.floor(t[-1] / dt_out) + 1) * dt_out
         ls = least_squares(t, phase, a - a[0], bad, t_out, turns, model=model, t_shift=info.filter_delay_s, origin=0)
         keep = np.where(ls.valid, 1.0, np.nan)
@@ -152,8 +160,8 @@ def expected_white(series: list[Series], rig) -> None:
     """The white-noise density each series should show, from an emulated rig's configuration
     (module docstring); rates are left unknown (they also carry the encoder's noise)."""
     n_raw = {}
-    for d in rig.discs:
-        n_raw[d.disc_axis] = d.sensor.noise_per_sample(d.odr_hz) / math.sqrt(d.odr_hz)
+    for d in rig.discs:  # N = the one-sided density below the part's filter corner / sqrt 2 (white: s / sqrt(f_s))
+        n_raw[d.disc_axis] = d.sensor.noise_low_frequency_density(d.odr_hz) / math.sqrt(2.0)
     for s in series:
         parts = s.name.split()
         if s.group in ("raw", "disc"):

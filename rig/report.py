@@ -2,7 +2,8 @@
 
 Per body axis: error mean and std of four-point, least squares and the
 fixed triad; the Cramér–Rao bound for the very samples used, sigma^2 (H^T H)^-1
-per disc (sigma pooled from the fit residuals), fused like the estimate; the
+per disc (sigma pooled from the fit residuals), fused like the estimate (the
+bound for white samples); the error against the estimator's own 1-sigma; the
 four-point bound sigma/2; the gyro-free rate errors (absolute and the paper's
 incremental) with their drift; the attitude error. PNG plots like the paper's
 figures 2-10: acceleration per axis, the sensor error estimate, rate per axis,
@@ -113,6 +114,10 @@ def build(est: Estimates, truth: TruthTable, dt_out: float, settle_s: float = 0.
             "ls_over_crb": ls["std"] / float(np.sqrt(np.mean(bound[:, i] ** 2))),
             "four_point_native_over_bound": fpn["std"] / float(bound4[i]),
             "sigma_reported": float(np.nanmean(est.f_sigma[ok, i])),
+            # What the estimator told: its 1-sigma (correlated noise included, estimator/noise.py)
+            # against the error it made. The bound above is the white one, sigma^2 (H^T H)^-1.
+            "sigma_reported_rms": float(np.sqrt(np.nanmean(est.f_sigma[ok, i] ** 2))),
+            "ls_over_sigma": ls["std"] / float(np.sqrt(np.nanmean(est.f_sigma[ok, i] ** 2))),
         }  # fmt: skip
         for name, w in (("w", est.w), ("w_inc", est.w_inc)):
             e = w[ok, i] - w_true[:, i]
@@ -152,6 +157,8 @@ def format_report(rep: dict) -> str:
             bs = f"{b:>11.2e}" if math.isfinite(b) else f"{'':>11}"
             rs = f"{ratio:>11.2f}" if math.isfinite(ratio) else f"{'':>11}"
             lines.append(f"{'f' + ax:<5}{name:<18}{s['mean']:>12.2e}{s['std']:>11.2e}{bs}{rs}")
+    lines += ["", "least squares error std / its reported 1-sigma (f_sigma, rms): "
+              + ", ".join(f"f{ax} {rep[f'f{ax}']['ls_over_sigma']:.2f}" for ax in AXIS_NAMES)]  # fmt: skip
     lines += ["", f"{'axis':<5}{'gyro-free rate':<18}{'mean error':>12}{'std':>11}{'drift /s':>11}"]
     for ax in AXIS_NAMES:
         for name, label in (("w", "absolute+ZARU"), ("w_inc", "incremental")):
@@ -163,7 +170,9 @@ def format_report(rep: dict) -> str:
                   f"{a['error_end_deg']:.2f} deg, max {a['error_max_deg']:.2f} deg, rms {a['error_rms_deg']:.2f} deg, "
                   f"trend {a['drift_deg_per_s']:.3f} deg/s"]  # fmt: skip
     lines += ["", "bound: four-point sigma/2 (two discs, each (a_k - a_{k-2})/2); least squares sigma^2 (H^T H)^-1 "
-              "per disc, fused.", "four_point is on the output grid (linear between its estimates), "
+              "per disc, fused: the bound for white samples (a part's output filter correlates them; the "
+              "reported 1-sigma allows for that).",
+              "four_point is on the output grid (linear between its estimates), "
               "four_point_native the nearest of the paper's own estimates."]  # fmt: skip
     return "\n".join(lines)
 

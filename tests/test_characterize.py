@@ -12,7 +12,7 @@ import pytest
 from rig.allan import FLICKER_FACTOR, noise_terms, overlapping_adev
 from rig.characterize import analyse, capture_series, expected_white
 from rig.cli import main
-from rig.emulator.config import DriftConfig, default_rig
+from rig.emulator.config import DriftConfig, adxl355_rig, default_rig
 from rig.emulator.motion import Static
 from rig.emulator.simulate import simulate
 
@@ -118,6 +118,34 @@ def test_vrw_of_an_emulator_capture_matches_the_configured_density(emulated):
         assert t["white"] == pytest.approx(s.expected_white, rel=0.15), (ax, t["white_from"])
     assert all(len(s.values) > 1000 for s in series)
     assert {s.name for s in series} >= {"wx", "wy", "wz"}
+
+
+def test_vrw_of_a_part_whose_filter_correlates_its_samples_is_its_datasheet_density(tmp_path):
+    """ADXL355 noise through its output low-pass (emulator/filters.py): the white term every series
+    shows past its window is set by the density below the corner, the datasheet's 22.5 ug/sqrt(Hz),
+    N = density / sqrt 2 for the raw samples; white samples of the same per-sample std show 1/sqrt 2 of it."""
+    rig = adxl355_rig()
+    for d in rig.discs:
+        d.sensor.drift = DriftConfig("none")
+        d.sensor.bias = 0.0
+        assert d.sensor.noise_model == "lowpass"
+    path = tmp_path / "part.rigcap"
+    simulate(Static(), rig, 30.0, seed=4, capture=path)
+    series = capture_series(path)
+    expected_white(series, rig)
+    by_name = {s.name: (s, t) for s, _, t in analyse(series)}
+    for d in rig.discs:
+        n_raw = d.sensor.noise_density / math.sqrt(2.0)
+        disc = "disc " + "xyz"[d.disc_axis]
+        s, t = by_name[f"{disc} raw"]
+        assert s.expected_white == pytest.approx(n_raw, rel=1e-6)
+        assert t["white"] == pytest.approx(n_raw, rel=0.03), disc  # read past the filter's span (32 samples)
+        for c in ("e1", "e2"):
+            s, t = by_name[f"{disc} {c}"]
+            assert t["white"] == pytest.approx(math.sqrt(2.0) * n_raw, rel=0.2), (disc, c)
+    for ax in "xyz":
+        s, t = by_name[f"f{ax}"]
+        assert t["white"] == pytest.approx(s.expected_white, rel=0.2), ax
 
 
 def test_cli_writes_the_plot_and_the_table(tmp_path, capsys):

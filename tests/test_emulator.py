@@ -6,8 +6,10 @@ import numpy as np
 import pytest
 
 from rig.config import ConfigError, load_rig
-from rig.emulator.config import DriftConfig, default_rig, paper_rig
-from rig.emulator.motion import Static
+from rig.emulator.config import DriftConfig, SensorConfig, adxl355_rig, default_rig, paper_rig
+from rig.emulator.filters import lowpass_taps
+from rig.emulator.motion import G, Static
+from rig.emulator.parts import IndexedNormal, SampleNoise
 from rig.emulator.rig import EmulatedRig
 from rig.protocol.uart import UartDecoder, frame
 
@@ -19,8 +21,9 @@ def _bytes(rig, steps):
     return out
 
 
-def test_output_does_not_depend_on_how_it_is_stepped():
-    cfg = default_rig()
+@pytest.mark.parametrize("rig_of", [default_rig, adxl355_rig], ids=["white", "lowpass"])
+def test_output_does_not_depend_on_how_it_is_stepped(rig_of):
+    cfg = rig_of()
     cfg.discs[0].sensor.drift = DriftConfig("random_walk", sigma=1e-3)
     cfg.discs[1].sensor.drift = DriftConfig("gauss_markov", sigma=1e-3, tau=5.0)
     cfg.discs[2].clock_jitter_s = 1e-6
@@ -63,6 +66,80 @@ def test_saturation_is_flagged():
     tr = NodeTracker()
     samples = tr.ingest(UartDecoder().feed(_bytes(rig, [0.5])), 0.0)
     assert all(ns.bad.all() for ns in samples)
+
+
+# ---------------------------------------------------------------- sensor noise (emulator/filters.py)
+
+
+def _welch(x: np.ndarray, fs: float, n: int = 4096) -> tuple[np.ndarray, np.ndarray]:
+    """One-sided PSD (units^2/Hz), Hann segments of n, no overlap."""
+    w = np.hanning(n)
+    seg = x[: len(x) // n * n].reshape(-1, n) * w
+    p = np.mean(np.abs(np.fft.rfft(seg, axis=1)) ** 2, axis=0) * 2.0 / (fs * (w @ w))
+    return np.arange(n // 2 + 1) * fs / n, p
+
+
+def _noise(sensor: SensorConfig, n: int, fs: float, seed: int = 7) -> np.ndarray:
+    return SampleNoise(sensor, IndexedNormal(np.random.SeedSequence(seed))).take(0, n, fs)
+
+
+def test_part_noise_has_the_datasheet_density_below_its_filter_corner():
+    """The ADXL355 integrates its noise through its low-pass (corner ODR/4): the density a
+    demodulation at the disc frequency sees is the datasheet's, the per-sample std is the
+    density over ODR/4, and consecutive samples are correlated as the filter makes them."""
+    fs, sensor = 4000.0, SensorConfig()  # density-specified: the output filter by default
+    assert sensor.noise_model == "lowpass"
+    d = sensor.noise_density
+    assert d == pytest.approx(22.5e-6 * G)
+    x = _noise(sensor, 1 << 19, fs)
+    assert np.std(x) == pytest.approx(d * math.sqrt(fs / 4.0), rel=0.01)
+    assert sensor.noise_per_sample(fs) == pytest.approx(d * math.sqrt(fs / 4.0), rel=1e-3)
+    f, p = _welch(x, fs)
+    for lo, hi in ((2.0, 40.0), (40.0, 400.0), (400.0, 800.0)):  # 16 Hz disc frequency: flat there
+        assert np.mean(p[(f >= lo) & (f < hi)]) == pytest.approx(d**2, rel=0.05), (lo, hi)
+    assert sensor.noise_low_frequency_density(fs) == pytest.approx(d, rel=1e-9)
+    assert np.mean(p[(f >= 950.0) & (f < 1050.0)]) == pytest.approx(d**2 / 2, rel=0.1)  # -3 dB at ODR/4
+    assert np.max(p[f > 0.35 * fs]) < 1e-6 * d**2  # nothing above to alias
+    h = lowpass_taps()
+    acf = np.correlate(h, h, "full")[len(h) - 1 :] / (h @ h)
+    for lag in (1, 2, 3):
+        got = np.mean(x[:-lag] * x[lag:]) / np.var(x)
+        assert got == pytest.approx(acf[lag], abs=0.01), lag
+    assert acf[1] > 0.6  # far from independent samples
+
+
+def test_given_noise_std_stays_white_per_sample():
+    """The paper's Table 1 gives a noise std per sample: its runs keep white samples, so half the
+    power of the part's model sits below ODR/4 at the same per-sample std."""
+    fs = 4000.0
+    for d in paper_rig().discs + default_rig().discs:
+        assert d.sensor.noise_model == "white" and d.sensor.noise_per_sample(fs) == 0.01
+    white = SensorConfig(noise_std=0.01)
+    x = _noise(white, 1 << 18, fs)
+    f, p = _welch(x, fs)
+    assert np.mean(p[(f > 2.0) & (f < 400.0)]) == pytest.approx(2 * 0.01**2 / fs, rel=0.05)
+    assert np.mean(x[:-1] * x[1:]) / np.var(x) == pytest.approx(0.0, abs=0.01)
+    # The same draws as before the output filter existed: std times the indexed normals.
+    z = IndexedNormal(np.random.SeedSequence(7)).take(0, 1000)
+    assert np.array_equal(x[:1000], 0.01 * z)
+    # The density-specified part made white on request: the old model, density * sqrt(ODR/4).
+    old = SensorConfig(noise_filter="white")
+    assert old.noise_per_sample(fs) == pytest.approx(old.noise_density * math.sqrt(fs / 4.0))
+    assert old.noise_low_frequency_density(fs) == pytest.approx(old.noise_density / math.sqrt(2.0))
+    # Both given: the filtered noise scaled to noise_std per sample.
+    both = SensorConfig(noise_std=0.01, noise_filter="lowpass")
+    assert np.std(_noise(both, 1 << 17, fs)) == pytest.approx(0.01, rel=0.02)
+    with pytest.raises(ValueError, match="noise_filter"):
+        SensorConfig(noise_filter="pink")
+
+
+def test_filtered_noise_is_addressed_by_sample_index():
+    s = SampleNoise(SensorConfig(), IndexedNormal(np.random.SeedSequence(3)))
+    whole = s.take(0, 10000, 4000.0)
+    parts = np.concatenate([s.take(0, 1, 4000.0), s.take(1, 4095, 4000.0), s.take(4096, 13, 4000.0),
+                            s.take(4109, 10000 - 4109, 4000.0)])  # fmt: skip
+    assert np.array_equal(whole, parts)
+    assert np.array_equal(s.take(5000, 7, 4000.0), whole[5000:5007])
 
 
 def test_shipped_examples_load(tmp_path):

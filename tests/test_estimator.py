@@ -39,6 +39,17 @@ def flight(tmp_path_factory):
     return _run(tmp_path_factory, "paper", 24.0, 1)
 
 
+@pytest.fixture(scope="module")
+def part_static(tmp_path_factory):
+    """At rest on ADXL355 noise: 22.5 ug/sqrt(Hz) through the part's output low-pass (correlated samples)."""
+    d = tmp_path_factory.mktemp("adxl355")
+    motion, cfg = lookup("adxl355-static:10,-5")
+    res = simulate(motion, cfg, 60.0, 3, capture=d / "c.rigcap")
+    est_obj = OnlineEstimator()
+    est, _ = replay(d / "c.rigcap", est_obj)
+    return est_obj, est, build(est, res.truth, est_obj.dt_out, settle_s=1.0)
+
+
 def _drift_slopes():
     slope = np.zeros(3)
     for (_, d, _), axis in zip(PAPER_SENSORS, DISC_AXES, strict=True):
@@ -55,9 +66,47 @@ def test_static_four_point_is_sigma_over_two_and_least_squares_its_bound(static)
         # The same on the grid, linear between estimates that share a sample: sqrt(5/6) on average.
         assert r["four_point"]["std"] / r["four_point_bound"] == pytest.approx(math.sqrt(5 / 6), abs=0.06)
         assert r["ls_over_crb"] == pytest.approx(1.0, abs=0.1), (ax, r)
+        assert r["ls_over_sigma"] == pytest.approx(1.0, abs=0.1), (ax, r)  # white samples: as reported
         assert r["least_squares"]["std"] < r["four_point_native"]["std"]
         assert abs(r["least_squares"]["mean"]) < 2e-3 and abs(r["four_point"]["mean"]) < 2e-3
     assert all(v == pytest.approx(0.01, rel=0.05) for v in rep["sigma_per_disc"].values())
+
+
+def test_reported_sigma_holds_when_the_part_filter_correlates_its_samples(part_static):
+    """The white bound sigma^2 (H^T H)^-1 (what the estimator reported before it measured the
+    correlation) is sqrt(2) short for a part whose samples come through its ODR/4 low-pass;
+    the reported 1-sigma, kappa sigma^2 (H^T H)^-1 with kappa measured per disc, is not."""
+    est_obj, _, rep = part_static
+    for axis in range(3):
+        assert est_obj.noise_corr.kappa(axis) == pytest.approx(2.0, rel=0.1), axis  # sum h^2 = 1/2
+    for ax in "xyz":
+        r = rep[f"f{ax}"]
+        assert r["ls_over_sigma"] == pytest.approx(1.0, abs=0.1), (ax, r)
+        assert r["ls_over_crb"] == pytest.approx(math.sqrt(2.0), abs=0.15), (ax, r)
+        assert abs(r["least_squares"]["mean"]) < 3e-4
+
+
+def test_noise_correlation_of_blocks_white_and_filtered():
+    """kappa = S(f0) fs / sigma^2 from one block's fit residual: 1 for white samples, 1 / sum h^2
+    = 2 through the part's filter; the disc's signal, a DC and a drift do not enter."""
+    from rig.emulator.config import SensorConfig
+    from rig.emulator.parts import IndexedNormal, SampleNoise
+    from rig.estimator.noise import _Block, block_stats, kappa_of
+
+    fs, n = 4000.0, 1024
+    for model, want in (("white", 1.0), ("lowpass", 2.0)):
+        noise = SampleNoise(SensorConfig(noise_filter=model), IndexedNormal(np.random.SeedSequence(1)))
+        blocks = []
+        for i in range(200):
+            t = (np.arange(n) + i * n) / fs
+            phase = 100.0 * t + 0.3
+            a = 9.0 * np.cos(phase) - 2.0 * np.sin(phase) - 50.0 + 0.01 * t + noise.take(i * n, n, fs)
+            p, nbins, rss = block_stats(t, phase, a)
+            blocks.append(_Block(t[0], t[-1], p, nbins, rss, n))
+        assert kappa_of(blocks) == pytest.approx(want, rel=0.03), model
+    assert kappa_of([]) == 1.0
+    t = np.arange(64) / 64.0  # four samples a turn: no band to measure in
+    assert block_stats(t, 100.0 * t, np.cos(100.0 * t)) is None
 
 
 def test_static_rates_stay_at_zero_with_zero_rate_updates(static):
@@ -149,6 +198,18 @@ def test_output_does_not_depend_on_chunking(tmp_path):
     assert len(a) > 500 and np.array_equal(a.t, b.t)
     for name in ("f", "f4", "w", "w_inc", "q", "dc", "f_sigma", "valid"):
         assert np.array_equal(getattr(a, name), getattr(b, name), equal_nan=True), name
+
+
+def test_output_does_not_depend_on_chunking_with_correlated_noise(tmp_path):
+    """The noise correlation (estimator/noise.py) comes from blocks fixed in the stream."""
+    items, _ = _samples(tmp_path, scenario="adxl355-static", duration=4.0)
+    ea, eb = OnlineEstimator(), OnlineEstimator()
+    a = _feed(items, ea)
+    b = _feed(items, eb, split=3, every=7)
+    assert len(a) > 500 and np.array_equal(a.t, b.t)
+    for name in ("f", "w", "f_sigma", "valid"):
+        assert np.array_equal(getattr(a, name), getattr(b, name), equal_nan=True), name
+    assert all(ea.noise_corr.kappa(axis) > 1.5 for axis in range(3))  # measured, not the white default
 
 
 def test_live_a_silent_disc_does_not_stall_output_and_is_marked(tmp_path):

@@ -22,7 +22,8 @@ def test_report_prints_the_table_and_writes_json_and_plots(paper_capture, capsys
     assert main(["report", str(cap), "--truth", str(truth), "--plots", str(d / "plots"),
                  "--json", str(d / "r.json")]) == 0  # fmt: skip
     out = capsys.readouterr().out
-    for word in ("four_point", "least_squares", "fixed_triad", "absolute+ZARU", "incremental", "attitude"):
+    for word in ("four_point", "least_squares", "fixed_triad", "absolute+ZARU", "incremental", "attitude",
+                 "its reported 1-sigma"):  # fmt: skip
         assert word in out
     rep = json.loads((d / "r.json").read_text())
     assert rep["estimator"] == {"model": "quadratic", "turns": 3.0, "out_rate_hz": 200.0}
@@ -31,6 +32,10 @@ def test_report_prints_the_table_and_writes_json_and_plots(paper_capture, capsys
         assert abs(r["least_squares"]["mean"]) < 2e-3 and abs(r["four_point"]["mean"]) < 2e-3
         assert abs(r["fixed_triad"]["mean"]) > 0.15  # the triad keeps the Table 1 bias
         assert 0.003 < r["crb_std"] < 0.01 and r["four_point_bound"] == pytest.approx(0.005, rel=0.3)
+        # White samples, four a turn: the reported 1-sigma is near the white bound (its sigma comes from
+        # the estimator's still periods, the bound's from the truth's still rows: 0.86..0.96 here).
+        assert 0.75 < r["sigma_reported_rms"] / r["crb_std"] < 1.25
+        assert r["ls_over_sigma"] == pytest.approx(r["least_squares"]["std"] / r["sigma_reported_rms"])
     pngs = sorted((d / "plots").glob("*.png"))
     assert {p.name for p in pngs} == {"accel.png", "sensor_error.png", "rate.png", "noise.png", "attitude.png"}
     assert all(p.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and 5_000 < p.stat().st_size < 200_000 for p in pngs)

@@ -12,6 +12,7 @@ import math
 from dataclasses import dataclass, field
 
 from ..protocol.messages import DeviceInfo, SensorPart
+from .filters import noise_bandwidth
 from .motion import G
 
 # Body axis each disc spins about, in disc order 1, 2, 3 (seed-method.md).
@@ -52,6 +53,11 @@ class SensorConfig:
     drift: DriftConfig = field(default_factory=DriftConfig)
     noise_std: float | None = None  # m/s^2 per sample; None: from noise_density
     noise_density: float = 22.5e-6 * G  # m/s^2/sqrt(Hz) (ADXL355: 22.5 ug/sqrt(Hz))
+    # How the noise reaches the samples (filters.py): "lowpass", white at noise_density through
+    # the part's output low-pass (corner ODR/4), so that samples are correlated and the density
+    # below the corner is noise_density; "white", independent per sample; "auto" (default):
+    # white when noise_std is given (the paper's "noise std" per sample), else lowpass.
+    noise_filter: str = "auto"
     scale_error: float = 0.0  # relative
     quantize: bool = True
     filter_delay_s: float = 0.0  # group delay of the part's digital low-pass filter
@@ -62,6 +68,8 @@ class SensorConfig:
             raise ValueError(f"sensor part {self.part!r}: one of {', '.join(PARTS)}")
         if self.range_g not in PARTS[self.part][1]:
             raise ValueError(f"{self.part} range {self.range_g} g: one of {sorted(PARTS[self.part][1])}")
+        if self.noise_filter not in ("auto", "lowpass", "white"):
+            raise ValueError(f"noise_filter {self.noise_filter!r}: auto, lowpass or white")
 
     @property
     def part_code(self) -> int:
@@ -70,11 +78,28 @@ class SensorConfig:
     def lsb(self, range_g: float | None = None) -> float:
         return PARTS[self.part][1][range_g or self.range_g] * G
 
+    @property
+    def noise_model(self) -> str:
+        """The noise model in force, lowpass or white: noise_filter with "auto" resolved."""
+        if self.noise_filter == "auto":
+            return "white" if self.noise_std is not None else "lowpass"
+        return self.noise_filter
+
     def noise_per_sample(self, odr_hz: float) -> float:
-        """White noise std per sample: given, or density over the filter's bandwidth (ODR/4)."""
+        """Noise std per sample: given, or the density over the filter's noise bandwidth (ODR/4)."""
         if self.noise_std is not None:
             return self.noise_std
+        if self.noise_model == "lowpass":
+            return self.noise_density * math.sqrt(noise_bandwidth(odr_hz))
         return self.noise_density * math.sqrt(odr_hz / 4.0)
+
+    def noise_low_frequency_density(self, odr_hz: float) -> float:
+        """One-sided noise density well below the corner (at the disc frequency), m/s^2/sqrt(Hz):
+        what a demodulated coefficient's variance depends on. White samples spread their variance
+        evenly up to ODR/2, so they put only half the power of the lowpass model there."""
+        if self.noise_model == "lowpass":
+            return self.noise_per_sample(odr_hz) / math.sqrt(noise_bandwidth(odr_hz))
+        return self.noise_per_sample(odr_hz) * math.sqrt(2.0 / odr_hz)
 
 
 @dataclass
@@ -193,7 +218,7 @@ PAPER_SENSORS = ((0.2, 0.002, 0.01), (-0.5, 0.005, 0.01), (0.5, 0.003, 0.01))
 
 
 def default_rig(
-    sensors: tuple[tuple[float, float, float], ...] = PAPER_SENSORS,
+    sensors: tuple[tuple[float, float, float | None], ...] = PAPER_SENSORS,
     rate: float = 100.0,
     odr_hz: float = 4000.0,
 ) -> RigConfig:
@@ -218,6 +243,14 @@ def default_rig(
             )
         )
     return RigConfig(discs=discs, name="paper sensors, ADXL355-class, free-running 4 kHz")
+
+
+def adxl355_rig(rate: float = 100.0, odr_hz: float = 4000.0) -> RigConfig:
+    """default_rig with the part's own noise instead of Table 1's: the ADXL355's 22.5 ug/sqrt(Hz)
+    through its output low-pass (correlated samples, filters.py); Table 1's bias and drift."""
+    cfg = default_rig(tuple((b, d, None) for b, d, _ in PAPER_SENSORS), rate, odr_hz)
+    cfg.name = f"Table 1 bias and drift, ADXL355 noise through its output filter, free-running {odr_hz:g} Hz"
+    return cfg
 
 
 def paper_rig() -> RigConfig:

@@ -35,7 +35,7 @@ from ..protocol.messages import (
 from .config import ADXL355_ODRS, PARTS, DiscConfig, RigConfig
 from .kinematics import sensor_reading
 from .motion import G, Motion
-from .parts import Encoder, IndexedNormal, Motor, SensorErrors
+from .parts import Encoder, IndexedNormal, Motor, SampleNoise, SensorErrors
 
 TWO_PI = 2.0 * math.pi
 EMIT_DELAY_S = 20e-6  # from the last sample of a batch to its first byte on the link
@@ -62,7 +62,7 @@ class DiscNode:
         self.motion = motion
         s_noise, s_fixed, s_drift, s_enc, s_jit, s_init = seed.spawn(6)
         self.rng = np.random.default_rng(s_init)  # one-off draws at power-up only
-        self._fixed_noise = IndexedNormal(s_fixed)
+        self._fixed_noise = SampleNoise(cfg.sensor, IndexedNormal(s_fixed))  # the same part, fixed
         self._jitter = IndexedNormal(s_jit)
         self.k_abs = 0  # samples generated since power-up: addresses every random draw
         self.record_truth = record_truth
@@ -184,7 +184,7 @@ class DiscNode:
         self.k_abs += len(t)
         if self.record_truth:
             fixed = (f[:, self.fixed_axis] * (1.0 + s.scale_error) + error
-                     + s.noise_per_sample(rate_hz) * self._fixed_noise.take(k0, len(t)))  # fmt: skip
+                     + self._fixed_noise.take(k0, len(t), rate_hz))  # fmt: skip
             self.truth.append(Truth(t.copy(), f, w, error, fixed))
         return raw, angle, flags
 

@@ -11,6 +11,7 @@ import math
 import numpy as np
 
 from .config import DriftConfig, EncoderConfig, MotorConfig, SensorConfig
+from .filters import lowpass_taps
 
 TWO_PI = 2.0 * math.pi
 
@@ -43,6 +44,46 @@ class IndexedNormal:
         arr = np.concatenate([self._block(b) for b in range(b0, b1 + 1)])
         off = k0 - b0 * self.BLOCK
         return arr[off : off + n]
+
+
+class FilteredNormal:
+    """IndexedNormal draws through an FIR filter h: draw k is sum_j h[j] z[k + L - 1 - j]
+    (L = len(h)), so it too depends on its index alone (the taps reach L - 1 draws ahead:
+    indices never go below 0). Each output sums the taps in one fixed order, so it is the
+    same bit for bit however the draws are grouped into calls. Variance: sum h^2."""
+
+    def __init__(self, white: IndexedNormal, taps: np.ndarray):
+        self.white = white
+        self.taps = np.asarray(taps, dtype=np.float64)
+
+    def take(self, k0: int, n: int) -> np.ndarray:
+        if n <= 0:
+            return np.zeros(0)
+        h = self.taps
+        m = len(h) - 1
+        z = self.white.take(k0, n + m)
+        out = h[0] * z[m : m + n]
+        for j in range(1, m + 1):
+            out += h[j] * z[m - j : m - j + n]
+        return out
+
+
+class SampleNoise:
+    """One accelerometer's sample noise: white per sample, or white at the part's density
+    through its output low-pass (SensorConfig.noise_model, filters.py)."""
+
+    def __init__(self, cfg: SensorConfig, white: IndexedNormal):
+        self.cfg = cfg
+        self._white = white
+        h = lowpass_taps()
+        self._filtered = FilteredNormal(white, h)
+        self._unit = 1.0 / math.sqrt(float(h @ h))  # the filtered draws scaled to unit variance
+
+    def take(self, k0: int, n: int, odr_hz: float) -> np.ndarray:
+        std = self.cfg.noise_per_sample(odr_hz)
+        if self.cfg.noise_model == "white":
+            return std * self._white.take(k0, n)
+        return (std * self._unit) * self._filtered.take(k0, n)
 
 
 class Motor:
@@ -134,11 +175,11 @@ class Encoder:
 
 
 class SensorErrors:
-    """Bias, drift and white noise of one accelerometer, with its drift state."""
+    """Bias, drift and noise of one accelerometer, with its drift state."""
 
     def __init__(self, cfg: SensorConfig, noise: IndexedNormal, drift: IndexedNormal):
         self.cfg = cfg
-        self._noise = noise
+        self._noise = SampleNoise(cfg, noise)
         self._drift = drift
         self._drift_state = 0.0
         self._t_last: float | None = None
@@ -179,4 +220,4 @@ class SensorErrors:
         return self.cfg.bias + self.drift(t, k0)
 
     def noise(self, k0: int, n: int, odr_hz: float) -> np.ndarray:
-        return self.cfg.noise_per_sample(odr_hz) * self._noise.take(k0, n)
+        return self._noise.take(k0, n, odr_hz)

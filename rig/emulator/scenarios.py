@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .config import RigConfig, paper_rig
+from .config import RigConfig, adxl355_rig, paper_rig
 from .motion import EulerMotion, Motion, Static
 
 AXES = {"x": 0, "y": 1, "z": 2}
@@ -224,6 +224,10 @@ SCENARIOS["paper-static"] = Scenario(_paper_static, "at rest (static:ROLL,PITCH[
                                      "paper's rig: Table 1 sensors, 100 rad/s, four samples a turn", paper_rig)
 SCENARIOS["paper-ratetable"] = Scenario(_ratetable, "rate table (ratetable arguments) with the paper's rig",
                                         paper_rig)
+SCENARIOS["adxl355-static"] = Scenario(_static, "at rest (static arguments), Table 1 bias and drift with the "
+                                       "ADXL355's own noise: 22.5 ug/sqrt(Hz) through its output low-pass "
+                                       "(correlated samples), free-running 4 kHz", adxl355_rig)
+SCENARIOS["adxl355"] = Scenario(lambda _: Flight(), "the flight, with the adxl355-static rig", adxl355_rig)
 
 
 # ------------------------------------------------------------------ bench calibration (rig calibrate)

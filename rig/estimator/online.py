@@ -41,6 +41,7 @@ from ..nodes import NodeSamples
 from ..protocol.messages import DeviceInfo
 from .demod import TWO_PI, FourPointResult, _window_sums, cos_sin, four_point, least_squares, unwrap_turns
 from .kernels import attitude_steps
+from .noise import NoiseCorrelation
 
 # Body axis -> the (disc axis, component) pairs that see it. Disc about Z sees
 # (X, Y) as (f1, f2); about X sees (Y, Z); about Y sees (Z, X).
@@ -324,6 +325,7 @@ class OnlineEstimator:
         self.still_until = -math.inf  # end of the last still period used
         self.attitude = _Attitude()
         self._pending_att: tuple | None = None
+        self.noise_corr = NoiseCorrelation(trail_s=2.0 * rest_s)  # correlated sample noise (noise.py)
 
     # ------------------------------------------------------------ input
 
@@ -476,14 +478,23 @@ class OnlineEstimator:
         states = [(-math.inf, self._cal_state())]
         for t_cal in self._calibrate(t_out, terms, f_eq, valid_eq, np.max(sd_eq, axis=1)):
             states.append((t_cal, self._cal_state()))
+        # Correlated samples (an accelerometer's output filter): the coefficients vary kappa times
+        # more than sigma^2 (H^T H)^-1 says; kappa measured per disc (noise.py) at the same still
+        # periods as the noise, from the last seconds before a disc's first.
+        self.noise_corr.update(self.discs, self.stall_rate)
         scale = np.ones((k, 3))
+        for axis in terms:
+            scale[:, axis] = self.noise_corr.trailing(axis, t_out)
         for i, (t_from, state) in enumerate(states):
             t_to = states[i + 1][0] if i + 1 < len(states) else math.inf
             rows = (t_out >= t_from) & (t_out < t_to)
             for axis, cal in state.items():
-                if axis in terms and math.isfinite(cal.noise):
-                    s2 = terms[axis]["sigma"][rows] ** 2
-                    scale[rows, axis] = cal.noise**2 / np.where(s2 > 0, s2, np.nan)
+                if math.isfinite(cal.noise) and cal.t:
+                    kappa = self.noise_corr.at_still(axis, cal.t[-1], 0.5 * self.rest_s)
+                    if axis in terms:
+                        s2 = terms[axis]["sigma"][rows] ** 2
+                        scale[rows, axis] = kappa * cal.noise**2 / np.where(s2 > 0, s2, np.nan)
+        self.noise_corr.prune(float(t_out[-1]), self.rest_s)
         for parts in f_parts:
             for j, (v, var, axis, slot) in enumerate(parts):
                 parts[j] = (v, var * scale[:, axis], axis, slot)

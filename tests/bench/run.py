@@ -236,25 +236,35 @@ def bench_memory(seconds: float) -> dict:
 def bench_accuracy(seconds: float) -> dict:
     """Estimator error against the bound, on the emulator with known truth: the paper's
     flight (free-running least squares vs the Cramér–Rao bound) and the paper's rig at
-    rest (encoder-synchronous four-point vs its sigma/2 bound; four-point over LS)."""
+    rest (encoder-synchronous four-point vs its sigma/2 bound; four-point over LS); and at
+    rest on the ADXL355's own noise (correlated through its output filter): the error
+    against the reported 1-sigma, as reported and as a white-noise estimator reports it."""
     from rig.emulator.scenarios import lookup
     from rig.emulator.simulate import simulate
     from rig.report import build, replay
 
     out = {}
-    for name in ("paper", "paper-static"):
+    for name in ("paper", "paper-static", "adxl355-static"):
         motion, cfg = lookup(name)
         with tempfile.TemporaryDirectory() as d:
             cap = Path(d) / "a.rigcap"
             res = simulate(motion, cfg, seconds, seed=1, capture=cap)
-            est, _ = replay(cap)
+            est_obj = OnlineEstimator()
+            est, _ = replay(cap, est_obj)
+            white = OnlineEstimator()
+            white.noise_corr.enabled = False  # sigma^2 (H^T H)^-1 from the residual: white samples assumed
+            est_white, _ = replay(cap, white)
         rep = build(est, res.truth, 1.0 / 200.0, settle_s=1.0)
+        rep_white = build(est_white, res.truth, 1.0 / 200.0, settle_s=1.0)
         out[name] = {ax: {"ls_std_over_crb": rep[f"f{ax}"]["ls_over_crb"],
+                          "ls_std_over_sigma": rep[f"f{ax}"]["ls_over_sigma"],
+                          "ls_std_over_sigma_white_assumed": rep_white[f"f{ax}"]["ls_over_sigma"],
                           "four_point_native_std_over_bound": rep[f"f{ax}"]["four_point_native_over_bound"],
                           "four_point_over_ls_std": rep[f"f{ax}"]["four_point_native"]["std"]
                           / rep[f"f{ax}"]["least_squares"]["std"],
                           "ls_mean_error": rep[f"f{ax}"]["least_squares"]["mean"]}
                      for ax in ("x", "y", "z")}  # fmt: skip
+        out[name]["noise_correlation"] = {ax: est_obj.noise_corr.kappa(i) for i, ax in enumerate("xyz")}
         out[name]["seconds"] = seconds
     return out
 
