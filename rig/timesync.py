@@ -140,12 +140,12 @@ class ClockMap:
             self.offset = float(np.median(v) if len(two_way) >= 4 else np.min(v))
             self.residual = float(np.sqrt(np.mean((v - self.offset) ** 2)))
             return
-        drift, off = np.polyfit(t - self.t_ref, v, 1)
+        drift, off = _line(t - self.t_ref, v)
         resid = v - (off + drift * (t - self.t_ref))
         late = resid > OUTLIER_S  # bins whose every message was delayed (a backlog, a stall)
         if late.any() and (~late).sum() >= 4:
             t, v = t[~late], v[~late]
-            drift, off = np.polyfit(t - self.t_ref, v, 1)
+            drift, off = _line(t - self.t_ref, v)
             resid = v - (off + drift * (t - self.t_ref))
         self.residual = float(np.sqrt(np.mean(resid**2)))
         if len(two_way) < 4:
@@ -164,3 +164,13 @@ class ClockMap:
             "uncertainty_s": self.uncertainty,
             "two_way": math.isfinite(self.uncertainty),
         }
+
+
+def _line(x: np.ndarray, v: np.ndarray) -> tuple[float, float]:
+    """Least-squares line v = off + slope x, as (slope, off): the closed form about the
+    mean (a few dozen bins, refitted at every bin: np.polyfit's general solver was
+    ~15 % of the node tracker's time)."""
+    xm, vm = float(np.mean(x)), float(np.mean(v))
+    dx = x - xm
+    slope = float(np.dot(dx, v - vm) / np.dot(dx, dx))
+    return slope, vm - slope * xm
