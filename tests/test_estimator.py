@@ -282,3 +282,30 @@ def test_paper_rig_is_what_the_static_scenario_uses():
     _, cfg = lookup("paper-static")
     assert cfg is not None and all(d.sampling == "encoder" and d.samples_per_rev == 4 for d in cfg.discs)
     assert [d.rate for d in cfg.discs] == [d.rate for d in paper_rig().discs]
+
+
+def test_disc_rate_is_right_when_host_time_steps():
+    """A host joining a streaming rig maps its first samples with a clock map that is not
+    settled yet: host time may step between two consecutive samples (here +60 ms, then
+    -40 ms) with no sample missing. Turns are counted on the node's clock, so no step makes
+    a phantom turn (which put a 2 pi / window error into the disc rate of valid rows)."""
+    from rig.nodes import NodeSamples
+    from rig.protocol.messages import DeviceInfo
+
+    odr, w = 4000.0, 101.3
+    est = OnlineEstimator()
+    n = int(4.0 * odr)
+    t_dev = np.arange(n) / odr
+    t_host = t_dev + np.where(t_dev >= 0.4, 0.06, 0.0) - np.where(t_dev >= 1.2, 0.04, 0.0)
+    for axis in range(3):
+        info = DeviceInfo(axis + 1, disc_axis=axis)
+        counts = np.floor(((w * t_dev) % (2 * np.pi)) / (2 * np.pi) * 65536)
+        for lo in range(0, n, 160):  # 40 ms reads
+            sel = np.arange(lo, min(lo + 160, n))
+            est.add(NodeSamples(info.node, t_host[sel], t_dev[sel], sel.astype(np.int64),
+                                counts[sel] * (2 * np.pi / 65536), np.full(len(sel), 9.8), np.zeros(len(sel), bool),
+                                0), info)  # fmt: skip
+    e = est.update(1)
+    rows = np.isfinite(e.disc_rate).all(axis=1)
+    assert rows.sum() > 400
+    assert np.allclose(e.disc_rate[rows], w, rtol=2e-3), np.nanmin(e.disc_rate, axis=0)
