@@ -86,14 +86,21 @@ def _check_viewer(args) -> None:
 
 
 def _prepare_estimator() -> None:
-    """Load the estimator's compiled kernels (a machine's first run compiles them, ~10 s)."""
+    """Load the estimator's compiled kernels; a machine's first run compiles them (10-20 s),
+    and says so rather than sit silent."""
+    import threading
+
     from .estimator.kernels import warm_up
 
     t = time.monotonic()
-    warm_up()
-    if time.monotonic() - t > 2.0:
-        print(f"compiled the estimator's kernels in {time.monotonic() - t:.0f} s (once per machine: cached)",
+    th = threading.Thread(target=warm_up, name="rig-warm-up", daemon=True)
+    th.start()
+    th.join(1.0)
+    if th.is_alive():
+        print("compiling the estimator's kernels (a machine's first run only; cached for later runs) ...",
               file=sys.stderr)  # fmt: skip
+        th.join()
+        print(f"compiled in {time.monotonic() - t:.0f} s", file=sys.stderr)
 
 
 def _rerun_sink(args, default_rrd: str | None = None):
