@@ -249,7 +249,18 @@ def record_notes(rows: list[dict]) -> list[str]:
 
 
 def _g(x: float) -> str:
-    return "—" if not math.isfinite(x) else f"{x:.3g}"
+    """Three significant digits; small and large values as 1.59e-4 (the README's tables)."""
+    if not math.isfinite(x):
+        return "—"
+    if x == 0 or 1e-2 <= abs(x) < 1e4:
+        return f"{x:.3g}"
+    mantissa, exponent = f"{x:.2e}".split("e")
+    return f"{mantissa}e{int(exponent)}"
+
+
+def _term(name: str, value: float, unit: str) -> str:
+    """A table cell: name, value and unit, or a dash alone when the term was not read."""
+    return f"{name} {_g(value)} {unit}".strip() if math.isfinite(value) else "—"
 
 
 def format_table(rows: list[dict]) -> str:
@@ -257,12 +268,14 @@ def format_table(rows: list[dict]) -> str:
     lines = [" | ".join(head), " | ".join("---" for _ in head)]
     for r in rows:
         bi = f"{_g(r['bias_instability'])} {r['bias_instability_unit']} ({_g(r['bias_instability_tau_s'])} s)"
-        if "upper" in r["bias_instability_is"]:
+        if not math.isfinite(r["bias_instability"]):
+            bi = "—"
+        elif "upper" in r["bias_instability_is"]:
             bi = "≤ " + bi
         lines.append(" | ".join((
-            r["series"], f"{r['white_term']} {_g(r['white'])} {r['white_unit']}", _g(r["expected_white"]), bi,
-            f"{r['random_walk_term']} {_g(r['random_walk'])} {r['random_walk_unit']}",
-            f"{_g(r['ramp'])} {r['ramp_unit']}")))  # fmt: skip
+            r["series"], _term(r["white_term"], r["white"], r["white_unit"]), _g(r["expected_white"]), bi,
+            _term(r["random_walk_term"], r["random_walk"], r["random_walk_unit"]),
+            _term("", r["ramp"], r["ramp_unit"]))))  # fmt: skip
     return "\n".join("| " + x + " |" for x in lines)
 
 

@@ -370,6 +370,7 @@ def cmd_run(args) -> int:
     _positive("--duration", args.duration)
     _writable(args.record, args.rrd, args.estimates, args.summary, args.truth_json)
     _check_viewer(args)
+    connected = _rerun_sink(args) if args.connect else None  # a viewer that is not there: said first
     _prepare_estimator()  # before a rig or link starts: the stall would be a gap in the data
     emulated = None
     clock_t0 = time.monotonic()
@@ -395,7 +396,7 @@ def cmd_run(args) -> int:
         raise UsageError("say where the rig is: --serial PORT, --can INTERFACE:CHANNEL, "
                          "--interface/--channel, or --emulate SCENARIO")  # fmt: skip
     default_rrd = None if (args.viewer or args.connect) else args.rrd
-    sink = _rerun_sink(args, default_rrd)
+    sink = connected if connected is not None else _rerun_sink(args, default_rrd)
     pipeline = Pipeline(rerun=sink, calibration=calibration_for(args))
     capture = None
     if args.record:
@@ -437,6 +438,8 @@ def cmd_run(args) -> int:
 
 
 def _print_truth_summary(pipeline, rig, args) -> None:
+    import numpy as np
+
     from .evaluate import compare, format_table
 
     truth = rig.truth_table()
@@ -447,6 +450,9 @@ def _print_truth_summary(pipeline, rig, args) -> None:
     cmp = compare(est, truth)
     print(f"\nestimate error against the emulator's truth ({cmp['rows']} valid rows), m/s^2 and rad/s:")
     print(format_table(cmp))
+    if not np.isfinite(est.w[est.valid]).any():
+        print("gyro-free rate: none yet: it is referenced at the first still period (the body at rest "
+              f"for {pipeline.estimator.rest_s:g} s), and this run had none", file=sys.stderr)  # fmt: skip
     if args.truth_json:
         _dump_json(args.truth_json, cmp)
 
