@@ -177,3 +177,18 @@ def test_characterize_a_spinning_run(tmp_path, capsys):
     for i, name in enumerate(("wx", "wy", "wz")):
         expect = drift[i] / (2 * d0.radius_m * 100.0)
         assert rows[name]["ramp"] == pytest.approx(expect, rel=0.15), (name, rows[name]["ramp"], expect)
+
+
+def test_a_clock_map_that_says_the_link_fell_behind_is_warned_about(capsys):
+    from rig.cli import _late_clock, _print_link_summary
+
+    assert _late_clock({"uncertainty_s": 0.0004, "residual_s": 0.0002, "drift_ppm": 12.0}) == ""
+    assert _late_clock({"uncertainty_s": float("nan"), "residual_s": float("nan"), "drift_ppm": 0.0}) == ""
+    assert "unsure by 1.09 s" in _late_clock({"uncertainty_s": 1.09, "residual_s": 0.98, "drift_ppm": 0.0})
+    assert "+450000 ppm" in _late_clock({"uncertainty_s": 0.001, "residual_s": 0.001, "drift_ppm": 450000.0})
+    summary = {"frames_ok": 1, "frames_rejected": 0, "samples": 32, "samples_lost": 0, "bytes_skipped": 0,
+               "nodes": {"1": {"clock": {"uncertainty_s": 1.09, "residual_s": 0.98, "drift_ppm": 0.0}},
+                         "2": {"clock": {"uncertainty_s": 0.0004, "residual_s": 0.0002, "drift_ppm": 3.0}}}}
+    _print_link_summary(summary)
+    err = capsys.readouterr().err
+    assert "node 1: its clock map is unsure by 1.09 s" in err and "node 2" not in err
