@@ -339,7 +339,13 @@ def markdown(r: dict) -> str:
                                  ("paper-static", "four_point_native_std_over_bound",
                                   "at rest, paper rig: four-point std / (sigma/2)"),
                                  ("paper-static", "four_point_over_ls_std", "at rest: four-point std / LS std"),
-                                 ("paper", "four_point_over_ls_std", "flight: four-point std / LS std")):  # fmt: skip
+                                 ("paper", "four_point_over_ls_std", "flight: four-point std / LS std"),
+                                 ("adxl355-static", "ls_std_over_sigma",
+                                  "at rest, ADXL355 noise: least-squares std / reported 1-sigma"),
+                                 ("adxl355-static", "ls_std_over_sigma_white_assumed",
+                                  "at rest, ADXL355 noise: the same with white samples assumed (before)"),
+                                 ("adxl355-static", "ls_std_over_crb",
+                                  "at rest, ADXL355 noise: least-squares std / white-noise CRB")):  # fmt: skip
             lines.append(f"| {label} | " + " | ".join(f"{acc[name][ax][key]:.2f}" for ax in "xyz") + " |")
     fw = r.get("firmware")
     if fw and "missing" not in fw:
