@@ -297,13 +297,14 @@ def test_disc_rate_is_right_when_host_time_steps():
     n = int(4.0 * odr)
     t_dev = np.arange(n) / odr
     t_host = t_dev + np.where(t_dev >= 0.4, 0.06, 0.0) - np.where(t_dev >= 1.2, 0.04, 0.0)
+    noise = np.random.default_rng(5).normal(0.0, 0.01, (3, n))
     for axis in range(3):
         info = DeviceInfo(axis + 1, disc_axis=axis)
         counts = np.floor(((w * t_dev) % (2 * np.pi)) / (2 * np.pi) * 65536)
         for lo in range(0, n, 160):  # 40 ms reads
             sel = np.arange(lo, min(lo + 160, n))
             est.add(NodeSamples(info.node, t_host[sel], t_dev[sel], sel.astype(np.int64),
-                                counts[sel] * (2 * np.pi / 65536), np.full(len(sel), 9.8), np.zeros(len(sel), bool),
+                                counts[sel] * (2 * np.pi / 65536), 9.8 + noise[axis, sel], np.zeros(len(sel), bool),
                                 0), info)  # fmt: skip
     e = est.update(1)
     rows = np.isfinite(e.disc_rate).all(axis=1)
