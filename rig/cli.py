@@ -136,6 +136,7 @@ def _write_outputs(args, pipeline, session=None, **extra) -> dict:
 
 def _print_link_summary(summary: dict, out=sys.stdout) -> None:
     from .protocol.messages import VERSION
+    from .timesync import late_clock
 
     for node, version in summary.get("unknown_versions", {}).items():
         print(f"warning: node {node} speaks protocol version {version}, this host speaks {VERSION}: "
@@ -147,28 +148,10 @@ def _print_link_summary(summary: dict, out=sys.stdout) -> None:
         file=out,
     )
     for node, st in summary.get("nodes", {}).items():
-        why = _late_clock(st.get("clock", {}))
+        why = late_clock(st.get("clock", {}))
         if why:
             print(f"warning: node {node}: {why}: the link or this host did not keep up (or the link buffers "
                   "its frames); the discs' samples are aligned in time only that well", file=sys.stderr)  # fmt: skip
-
-
-LATE_WARN_S = 0.1  # a clock map this unsure misaligns the discs by more than a tenth of a second
-DRIFT_WARN_PPM = 15000.0  # beyond any crystal's (~50 ppm) or RC oscillator's (~1 %) tolerance
-
-
-def _late_clock(clock: dict) -> str:
-    """What in a node's clock map says its messages arrived ever later, or very late."""
-    import math
-
-    unsure = max((v for v in (clock.get("uncertainty_s"), clock.get("residual_s"))
-                  if isinstance(v, float) and math.isfinite(v)), default=0.0)  # fmt: skip
-    drift = clock.get("drift_ppm", 0.0)
-    if isinstance(drift, float) and math.isfinite(drift) and abs(drift) > DRIFT_WARN_PPM:
-        return f"its messages' arrival drifts {drift:+.0f} ppm from its clock"
-    if unsure > LATE_WARN_S:
-        return f"its clock map is unsure by {unsure:.2f} s (messages arrived that late, and unevenly)"
-    return ""
 
 
 # ------------------------------------------------------------------ simulate

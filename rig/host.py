@@ -36,6 +36,7 @@ from .capture import CaptureWriter, Kind
 from .pipeline import Pipeline
 from .protocol.messages import BROADCAST_NODE, Ack, AckResult, Calibration, Command, Opcode, TimesyncReq, encode
 from .protocol.messages import VERSION as PROTOCOL_VERSION
+from .timesync import late_clock
 from .transport.can_link import CanLink, CanLinkError, frame_flags, frame_stamp, pack_frame
 from .transport.serial_link import MultiSerialLink, SerialLink, SerialLinkError
 
@@ -495,7 +496,8 @@ class Session:
             rate = f"{st.status.disc_rate:5.1f}" if st.status else "  -  "
             c = st.clock
             clk = f"{c.offset * 1e3:+.2f}ms {c.drift * 1e6:+.0f}ppm" if math.isfinite(c.offset) else "-"
-            parts.append(f"[{axis}:{n}] {fps:4.0f}f/s lost={st.samples_lost} clk={clk} ω={rate}")
+            late = " LATE" if late_clock(c.summary()) else ""  # arriving ever later: the link falls behind
+            parts.append(f"[{axis}:{n}] {fps:4.0f}f/s lost={st.samples_lost} clk={clk}{late} ω={rate}")
         parts.append(f"rejected={self.pipeline.frames_rejected}")
         q = self.queue
         if q.dropped_chunks:

@@ -174,3 +174,19 @@ def _line(x: np.ndarray, v: np.ndarray) -> tuple[float, float]:
     dx = x - xm
     slope = float(np.dot(dx, v - vm) / np.dot(dx, dx))
     return slope, vm - slope * xm
+
+
+LATE_WARN_S = 0.1  # a clock map this unsure misaligns the discs by more than a tenth of a second
+DRIFT_WARN_PPM = 15000.0  # beyond any crystal's (~50 ppm) or RC oscillator's (~1 %) tolerance
+
+
+def late_clock(clock: dict) -> str:
+    """What in a node's clock map says its messages arrived ever later, or very late."""
+    unsure = max((v for v in (clock.get("uncertainty_s"), clock.get("residual_s"))
+                  if isinstance(v, float) and math.isfinite(v)), default=0.0)  # fmt: skip
+    drift = clock.get("drift_ppm", 0.0)
+    if isinstance(drift, float) and math.isfinite(drift) and abs(drift) > DRIFT_WARN_PPM:
+        return f"its messages' arrival drifts {drift:+.0f} ppm from its clock"
+    if unsure > LATE_WARN_S:
+        return f"its clock map is unsure by {unsure:.2f} s (messages arrived that late, and unevenly)"
+    return ""

@@ -180,12 +180,13 @@ def test_characterize_a_spinning_run(tmp_path, capsys):
 
 
 def test_a_clock_map_that_says_the_link_fell_behind_is_warned_about(capsys):
-    from rig.cli import _late_clock, _print_link_summary
+    from rig.cli import _print_link_summary
+    from rig.timesync import late_clock
 
-    assert _late_clock({"uncertainty_s": 0.0004, "residual_s": 0.0002, "drift_ppm": 12.0}) == ""
-    assert _late_clock({"uncertainty_s": float("nan"), "residual_s": float("nan"), "drift_ppm": 0.0}) == ""
-    assert "unsure by 1.09 s" in _late_clock({"uncertainty_s": 1.09, "residual_s": 0.98, "drift_ppm": 0.0})
-    assert "+450000 ppm" in _late_clock({"uncertainty_s": 0.001, "residual_s": 0.001, "drift_ppm": 450000.0})
+    assert late_clock({"uncertainty_s": 0.0004, "residual_s": 0.0002, "drift_ppm": 12.0}) == ""
+    assert late_clock({"uncertainty_s": float("nan"), "residual_s": float("nan"), "drift_ppm": 0.0}) == ""
+    assert "unsure by 1.09 s" in late_clock({"uncertainty_s": 1.09, "residual_s": 0.98, "drift_ppm": 0.0})
+    assert "+450000 ppm" in late_clock({"uncertainty_s": 0.001, "residual_s": 0.001, "drift_ppm": 450000.0})
     summary = {"frames_ok": 1, "frames_rejected": 0, "samples": 32, "samples_lost": 0, "bytes_skipped": 0,
                "nodes": {"1": {"clock": {"uncertainty_s": 1.09, "residual_s": 0.98, "drift_ppm": 0.0}},
                          "2": {"clock": {"uncertainty_s": 0.0004, "residual_s": 0.0002, "drift_ppm": 3.0}}}}
