@@ -104,7 +104,10 @@ def _harmonic_residual(phase: np.ndarray, a: np.ndarray, bad: np.ndarray) -> np.
 
 
 def capture_series(
-    capture: str | Path, out_rate_hz: float = 200.0, turns: float = 3.0, model: str = "quadratic",
+    capture: str | Path,
+    out_rate_hz: float = 200.0,
+    turns: float = 3.0,
+    model: str = "quadratic",
     t_start: float = 0.0,
 ) -> list[Series]:
     """Every series of the module docstring from one capture, from host time `t_start` on:

@@ -664,8 +664,13 @@ def _add_can(p: argparse.ArgumentParser) -> None:
     g.add_argument("--bitrate", type=int, help="nominal bit rate, bit/s")
     g.add_argument("--fd", action="store_true", help="CAN FD")
     g.add_argument("--data-bitrate", type=int, help="CAN FD data-phase bit rate, bit/s")
-    g.add_argument("--can-arg", action="append", default=[], metavar="KEY=VALUE",
-                   help="any other can.Bus keyword, e.g. host=127.0.0.1 port=29536 (socketcand); repeatable")
+    g.add_argument(
+        "--can-arg",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="any other can.Bus keyword, e.g. host=127.0.0.1 port=29536 (socketcand); repeatable",
+    )
 
 
 def _add_rerun(p: argparse.ArgumentParser) -> None:
@@ -677,8 +682,12 @@ def _add_rerun(p: argparse.ArgumentParser) -> None:
 
 def _add_outputs(p: argparse.ArgumentParser) -> None:
     p.add_argument("--estimates", help="write estimates CSV (t,fx,fy,fz,wx,wy,wz,valid,...)")
-    p.add_argument("--method", choices=("ls", "four-point"), default="ls",
-                   help="estimate in the first columns of --estimates (default ls)")
+    p.add_argument(
+        "--method",
+        choices=("ls", "four-point"),
+        default="ls",
+        help="estimate in the first columns of --estimates (default ls)",
+    )
     p.add_argument("--summary", help="write the run's summary JSON (decoder, nodes; rig run: the session's link too)")
 
 
@@ -704,29 +713,40 @@ def build_parser() -> argparse.ArgumentParser:
     r.add_argument("--can-log", help="a python-can log (candump .log, .asc, .blf, ...) instead of a capture")
     _add_outputs(r)
     r.add_argument("--rrd", help="save the rerun recording to this .rrd file")
-    r.add_argument("--as-live", action="store_true",
-                   help="replay only what the live run processed: leave out what its receive queue dropped "
-                   "in an overrun (the capture keeps it); the estimates then equal the live run's")
+    r.add_argument(
+        "--as-live",
+        action="store_true",
+        help="replay only what the live run processed: leave out what its receive queue dropped "
+        "in an overrun (the capture keeps it); the estimates then equal the live run's",
+    )
     add_calibration_option(r)
     r.set_defaults(func=cmd_replay, viewer=False, connect=None, memory_limit="1GiB")
 
     u = sub.add_parser("run", help="connect to a rig (real or emulated) and stream it live")
     g = u.add_mutually_exclusive_group()
-    g.add_argument("--serial", metavar="PORT", action="append",
-                   help="serial port or pyserial URL; repeat it for one port per disc")
+    g.add_argument(
+        "--serial", metavar="PORT", action="append", help="serial port or pyserial URL; repeat it for one port per disc"
+    )
     g.add_argument("--can", metavar="INTERFACE:CHANNEL", help="python-can interface and channel, e.g. socketcan:can0")
     g.add_argument("--emulate", metavar="SCENARIO", help="run the emulated rig behind --link")
     u.add_argument("--baud", type=int, default=3_000_000, help="serial bit rate (default 3000000)")
     _add_can(u)
-    u.add_argument("--link", choices=("pty", "ptys", "virtual", "slcan", "socketcand"), default="pty",
-                   help="with --emulate: the link the emulated rig sits behind: pty (one shared UART), ptys "
-                   "(one UART per disc), virtual, slcan, socketcand (default pty)")
+    u.add_argument(
+        "--link",
+        choices=("pty", "ptys", "virtual", "slcan", "socketcand"),
+        default="pty",
+        help="with --emulate: the link the emulated rig sits behind: pty (one shared UART), ptys "
+        "(one UART per disc), virtual, slcan, socketcand (default pty)",
+    )
     u.add_argument("--duration", type=float, help="stop after this many seconds (default: Ctrl-C)")
     u.add_argument("--record", help="capture every received byte to this file")
     u.add_argument("--seed", type=int, default=0, help="emulator seed (with --emulate)")
     u.add_argument("--truth-json", help="with --emulate: write the error against truth as JSON")
-    u.add_argument("--config", type=Path,
-                   help="rig configuration TOML: its [link] says where the rig is; with --emulate, the emulated rig")
+    u.add_argument(
+        "--config",
+        type=Path,
+        help="rig configuration TOML: its [link] says where the rig is; with --emulate, the emulated rig",
+    )
     _add_rerun(u)
     _add_outputs(u)
     add_calibration_option(u)
@@ -738,18 +758,30 @@ def build_parser() -> argparse.ArgumentParser:
     rp.add_argument("--plots", help="directory for the PNG plots")
     rp.add_argument("--json", help="write the report as JSON")
     rp.add_argument("--turns", type=float, default=3.0, help="least-squares window, revolutions (default 3)")
-    rp.add_argument("--model", default="quadratic", choices=("const", "trend", "linear", "quad", "full", "quadratic"),
-                    help="least-squares model (default quadratic; rig/estimator/demod.py)")
+    rp.add_argument(
+        "--model",
+        default="quadratic",
+        choices=("const", "trend", "linear", "quad", "full", "quadratic"),
+        help="least-squares model (default quadratic; rig/estimator/demod.py)",
+    )
     rp.add_argument("--out-rate", type=float, default=200.0, help="output rate, Hz (default 200)")
     add_calibration_option(rp)
     rp.set_defaults(func=cmd_report)
 
     e = sub.add_parser("emulate", help="run the emulated prototype alone and print where to connect")
-    e.add_argument("--link", choices=("pty", "ptys", "virtual", "slcan", "socketcand"), default="pty",
-                   help="pty: one shared UART; ptys: one UART per disc; slcan: an SLCAN adapter on a pty; "
-                   "socketcand: a server on 127.0.0.1 (default pty)")
-    e.add_argument("--fd", action=argparse.BooleanOptionalAction, default=None,
-                   help="slcan: a CAN FD adapter (the default) or, with --no-fd, a CAN 2.0 one")
+    e.add_argument(
+        "--link",
+        choices=("pty", "ptys", "virtual", "slcan", "socketcand"),
+        default="pty",
+        help="pty: one shared UART; ptys: one UART per disc; slcan: an SLCAN adapter on a pty; "
+        "socketcand: a server on 127.0.0.1 (default pty)",
+    )
+    e.add_argument(
+        "--fd",
+        action=argparse.BooleanOptionalAction,
+        default=None,
+        help="slcan: a CAN FD adapter (the default) or, with --no-fd, a CAN 2.0 one",
+    )
     e.add_argument("--scenario", default="static", help="built-in motion (default static): see rig simulate --help")
     e.add_argument("--trajectory", type=Path, help="trajectory CSV: t,fx,fy,fz,wx,wy,wz")
     e.add_argument("--config", type=Path, help="rig configuration TOML (examples/*.toml)")
@@ -768,8 +800,9 @@ def build_parser() -> argparse.ArgumentParser:
     _add_can(c)
     c.add_argument("--node", type=int, help="node id (default: every node)")
     c.add_argument("--timeout", type=float, default=0.5, help="seconds to wait for each ACK (default 0.5)")
-    c.add_argument("--discover", type=float, default=1.2,
-                   help="with every node: seconds to listen for nodes first (default 1.2)")
+    c.add_argument(
+        "--discover", type=float, default=1.2, help="with every node: seconds to listen for nodes first (default 1.2)"
+    )
     for k in CAL_OPTIONS:  # set-cal: the six calibrated DEVICE_INFO constants (protocol/SPEC.md 5.5.1)
         unit = {"m": "m", "rad": "rad", "s": "s"}.get(k.rsplit("_", 1)[-1], "m/s² per LSB")
         c.add_argument(f"--{k.replace('_', '-')}", dest=k, type=float, help=f"set-cal: {k}, {unit}")

@@ -135,16 +135,16 @@ LINK_KEYS = {"kind", "port", "baud", "interface", "channel", "bitrate", "fd", "d
 def load_link(path: str | Path) -> dict:
     """The `[link]` table: how `rig run --config` reaches this rig (command-line flags win).
 
-        [link]
-        kind = "serial"            # or "can"
-        port = "/dev/ttyUSB0"      # serial: a pyserial port name or URL
-        baud = 3000000
-        interface = "socketcan"    # can: any python-can interface
-        channel = "can0"
-        bitrate = 1000000
-        fd = true
-        data_bitrate = 5000000
-        can_args = { receive_own_messages = false }   # any other can.Bus keyword
+    [link]
+    kind = "serial"            # or "can"
+    port = "/dev/ttyUSB0"      # serial: a pyserial port name or URL
+    baud = 3000000
+    interface = "socketcan"    # can: any python-can interface
+    channel = "can0"
+    bitrate = 1000000
+    fd = true
+    data_bitrate = 5000000
+    can_args = { receive_own_messages = false }   # any other can.Bus keyword
     """
     path = Path(path)
     return _link_table(path, _read_toml(path))

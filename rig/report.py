@@ -72,7 +72,7 @@ def attitude_truth(est: Estimates, truth: TruthTable, dt: float) -> np.ndarray:
     att = _Attitude()
     att.start(level_quat(f[0]), w[0])
     out[i0] = att.q_group
-    out[i0 + 1:] = att.advance(w[1:], dt)
+    out[i0 + 1 :] = att.advance(w[1:], dt)
     return out
 
 

@@ -48,18 +48,24 @@ def blueprint() -> rrb.Blueprint:
                 rrb.TimeSeriesView(origin="/fourpoint", name="Specific force (four-point), m/s²"),
             ),
             rrb.Horizontal(
-                rrb.TimeSeriesView(origin="/disc", contents=[f"/disc/{a}/accel" for a in "XYZ"],
-                                   name="Raw accel per disc, m/s²"),
-                rrb.Spatial2DView(origin="/angle", name="Raw accel − DC against disc angle, deg",
-                                  visual_bounds=rrb.VisualBounds2D(x_range=[0.0, 360.0], y_range=[-15.0, 15.0])),
-                rrb.TimeSeriesView(origin="/disc", contents=[f"/disc/{a}/dc" for a in "XYZ"],
-                                   name="DC term per disc, m/s²"),
+                rrb.TimeSeriesView(
+                    origin="/disc", contents=[f"/disc/{a}/accel" for a in "XYZ"], name="Raw accel per disc, m/s²"
+                ),
+                rrb.Spatial2DView(
+                    origin="/angle",
+                    name="Raw accel − DC against disc angle, deg",
+                    visual_bounds=rrb.VisualBounds2D(x_range=[0.0, 360.0], y_range=[-15.0, 15.0]),
+                ),
+                rrb.TimeSeriesView(
+                    origin="/disc", contents=[f"/disc/{a}/dc" for a in "XYZ"], name="DC term per disc, m/s²"
+                ),
             ),
             rrb.Horizontal(
                 rrb.TimeSeriesView(origin="/rate", name="Gyro-free body rate, rad/s"),
                 rrb.TimeSeriesView(origin="/attitude", name="Attitude from the gyro-free rate, deg"),
-                rrb.TimeSeriesView(origin="/disc", contents=[f"/disc/{a}/rate" for a in "XYZ"],
-                                   name="Disc rate (encoder), rad/s"),
+                rrb.TimeSeriesView(
+                    origin="/disc", contents=[f"/disc/{a}/rate" for a in "XYZ"], name="Disc rate (encoder), rad/s"
+                ),
                 rrb.TimeSeriesView(origin="/link", name="Link health"),
             ),
         ),
@@ -136,9 +142,17 @@ class RerunSink:
     sessions of many hours (rerun warns once; `rerun rrd optimize IN.rrd -o OUT.rrd` adds a
     footer afterwards)."""
 
-    def __init__(self, *, save: str | Path | None = None, spawn: bool = False,
-                 connect: str | None = None, memory_limit: str = DEFAULT_MEMORY_LIMIT,
-                 recording_id: str | None = None, headless: bool = False, footer: bool = True):
+    def __init__(
+        self,
+        *,
+        save: str | Path | None = None,
+        spawn: bool = False,
+        connect: str | None = None,
+        memory_limit: str = DEFAULT_MEMORY_LIMIT,
+        recording_id: str | None = None,
+        headless: bool = False,
+        footer: bool = True,
+    ):
         batcher = rr.ChunkBatcherConfig(flush_tick=FILE_BATCH_TICK_S) if save is not None else None
         self.rec = rr.RecordingStream("rig", recording_id=recording_id, batcher_config=batcher)
         # One timeline, device time mapped to host time; no log_time/log_tick beside it.

@@ -30,8 +30,8 @@ def _files(tmp):
     good = open(GOOD_TOML).read()
     out = {
         "syntax.toml": good + "\nthis is = = not toml\n",
-        "unknown.toml": good.replace("[rig]", "[rig]\nfavourite_colour = \"red\"", 1),
-        "link_typo.toml": good + "\n[link]\nserial = \"/dev/ttyUSB0\"\n",
+        "unknown.toml": good.replace("[rig]", '[rig]\nfavourite_colour = "red"', 1),
+        "link_typo.toml": good + '\n[link]\nserial = "/dev/ttyUSB0"\n',
         "defaults_typo.toml": good.replace("[defaults.sensor]", "[defaults.sensor]\nnoise_sdt = 1.0", 1),
         "traj_header.csv": "time,a,b\n0,1,2\n",
         "traj_text.csv": "t,fx,fy,fz,wx,wy,wz\n0,0,0,9.8,0,0,0\n0.1,zero,0,9.8,0,0,0\n",
@@ -78,10 +78,14 @@ CASES = [
     ("simulate --scenario static --duration 1 --out {tmp}/x.rigcap --config {tmp}/syntax.toml", "syntax.toml"),
     ("simulate --scenario static --duration 1 --out {tmp}/x.rigcap --config {tmp}/unknown.toml", "favourite_colour"),
     # A typo in a table the emulator does not use is still a typo; one in [defaults] is named there.
-    ("simulate --scenario static --duration 1 --out {tmp}/x.rigcap --config {tmp}/link_typo.toml",
-     "[link]: unknown key 'serial'"),
-    ("simulate --scenario static --duration 1 --out {tmp}/x.rigcap --config {tmp}/defaults_typo.toml",
-     "[defaults.sensor]: unknown key 'noise_sdt'"),
+    (
+        "simulate --scenario static --duration 1 --out {tmp}/x.rigcap --config {tmp}/link_typo.toml",
+        "[link]: unknown key 'serial'",
+    ),
+    (
+        "simulate --scenario static --duration 1 --out {tmp}/x.rigcap --config {tmp}/defaults_typo.toml",
+        "[defaults.sensor]: unknown key 'noise_sdt'",
+    ),
     ("simulate --scenario static --duration 1 --out {tmp}/x.rigcap --config {wrong_type}", "wrong_type.toml"),
     ("simulate --scenario static --duration 1 --out {tmp}/x.rigcap --config {bad_value}", "radius_m -0.005: must be"),
     ("simulate --scenario static --duration 1 --out {tmp}/x.rigcap --config {bad_batch}", "batch_size 500: 1..200"),
@@ -159,7 +163,7 @@ def test_every_bad_input_gets_a_clear_error(tmp_path, capsys, monkeypatch):
                  "--truth", str(tmp_path / "good.csv")]) == 0  # fmt: skip
     subs = {
         "tmp": str(tmp_path),
-        "wrong_type": _toml(tmp_path, "wrong_type.toml", "baud = 3000000", "baud = \"fast\""),
+        "wrong_type": _toml(tmp_path, "wrong_type.toml", "baud = 3000000", 'baud = "fast"'),
         "bad_value": _toml(tmp_path, "bad_value.toml", "radius_m = 0.005", "radius_m = -0.005"),
         "bad_batch": _toml(tmp_path, "bad_batch.toml", "batch_size = 8", "batch_size = 500"),
     }

@@ -187,9 +187,17 @@ def test_a_clock_map_that_says_the_link_fell_behind_is_warned_about(capsys):
     assert late_clock({"uncertainty_s": float("nan"), "residual_s": float("nan"), "drift_ppm": 0.0}) == ""
     assert "unsure by 1.09 s" in late_clock({"uncertainty_s": 1.09, "residual_s": 0.98, "drift_ppm": 0.0})
     assert "+450000 ppm" in late_clock({"uncertainty_s": 0.001, "residual_s": 0.001, "drift_ppm": 450000.0})
-    summary = {"frames_ok": 1, "frames_rejected": 0, "samples": 32, "samples_lost": 0, "bytes_skipped": 0,
-               "nodes": {"1": {"clock": {"uncertainty_s": 1.09, "residual_s": 0.98, "drift_ppm": 0.0}},
-                         "2": {"clock": {"uncertainty_s": 0.0004, "residual_s": 0.0002, "drift_ppm": 3.0}}}}
+    summary = {
+        "frames_ok": 1,
+        "frames_rejected": 0,
+        "samples": 32,
+        "samples_lost": 0,
+        "bytes_skipped": 0,
+        "nodes": {
+            "1": {"clock": {"uncertainty_s": 1.09, "residual_s": 0.98, "drift_ppm": 0.0}},
+            "2": {"clock": {"uncertainty_s": 0.0004, "residual_s": 0.0002, "drift_ppm": 3.0}},
+        },
+    }
     _print_link_summary(summary)
     err = capsys.readouterr().err
     assert "node 1: its clock map is unsure by 1.09 s" in err and "node 2" not in err

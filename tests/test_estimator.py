@@ -257,7 +257,7 @@ def test_attitude_does_not_depend_on_how_rows_are_chunked():
     for cut in (1, 17, 64, 150):
         att = _Attitude()
         att.start(np.array([1.0, 0, 0, 0]), np.zeros(3))
-        parts = [att.advance(w[i:i + cut], 0.005) for i in range(0, len(w), cut)]
+        parts = [att.advance(w[i : i + cut], 0.005) for i in range(0, len(w), cut)]
         assert np.array_equal(np.concatenate(parts), ref), cut
     # up to the row without a rate, the product of the trapezoidal increments, taken the plain way
     q = np.array([1.0, 0, 0, 0])

@@ -136,8 +136,14 @@ def test_byte_stream_fault(name, fault_table):
     assert s["samples_lost"] == expect, (s["samples_lost"], expect)
     assert s["frames_rejected"] >= 1
     rec = _recovers(rig, p, 2.0)  # the fault's length plus a window
-    fault_table.append((name, f"{len(damaged)} messages hit", f"{s['frames_rejected']} rejected, "
-                       f"{s['samples_lost']} samples lost, {s['bytes_skipped']} bytes skipped", f"{rec:.2f} s"))
+    fault_table.append(
+        (
+            name,
+            f"{len(damaged)} messages hit",
+            f"{s['frames_rejected']} rejected, {s['samples_lost']} samples lost, {s['bytes_skipped']} bytes skipped",
+            f"{rec:.2f} s",
+        )
+    )
 
 
 def test_mcu_reset_mid_stream(fault_table):

@@ -30,8 +30,7 @@ ODR = {"slcan": 1000.0}
 def connected(request, tmp_path):
     from rig.capture import CaptureWriter
 
-    rig = EmulatedRig(default_rig(odr_hz=ODR.get(request.param, 4000.0)), Static(8.0, -5.0), seed=3,
-                      record_truth=True)
+    rig = EmulatedRig(default_rig(odr_hz=ODR.get(request.param, 4000.0)), Static(8.0, -5.0), seed=3, record_truth=True)
     el = links.start(request.param, rig)
     link = el.open_host_link()
     pipeline = Pipeline()
@@ -79,13 +78,16 @@ def test_commands_are_acknowledged(connected):
     session.send(Command(2, Opcode.GET_INFO))
     acks = pipeline.tracker.state(2).acks
     assert _until(session, lambda: len(acks) >= 3 and pipeline.tracker.state(1).acks), kind
-    assert [(a.opcode, a.result) for a in acks] == [(Opcode.SET_ODR, AckResult.OK),
-                                                     (Opcode.SET_RANGE, AckResult.BAD_ARGUMENT),
-                                                     (Opcode.GET_INFO, AckResult.OK)]
+    assert [(a.opcode, a.result) for a in acks] == [
+        (Opcode.SET_ODR, AckResult.OK),
+        (Opcode.SET_RANGE, AckResult.BAD_ARGUMENT),
+        (Opcode.GET_INFO, AckResult.OK),
+    ]
     assert pipeline.tracker.state(1).acks[0].result == AckResult.OK
     # The info the node sends after its ACK tells the new rate.
-    assert _until(session, lambda: pipeline.tracker.state(2).info is not None
-                  and pipeline.tracker.state(2).info.odr_hz == 2000.0), kind
+    assert _until(
+        session, lambda: pipeline.tracker.state(2).info is not None and pipeline.tracker.state(2).info.odr_hz == 2000.0
+    ), kind
 
 
 @pytest.mark.slow

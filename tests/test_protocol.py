@@ -40,8 +40,7 @@ def _batch(rng, n=32, node=1):
     angle = rng.integers(0, 1 << 16, n)
     raw = rng.integers(-(1 << 19), 1 << 19, n)
     flags = rng.integers(0, 4, n)
-    return SampleBatch(node, 0, 123456, 0xFFFFFF00, 7749, pack_sample_records(angle, raw, flags)), (
-        angle, raw, flags)
+    return SampleBatch(node, 0, 123456, 0xFFFFFF00, 7749, pack_sample_records(angle, raw, flags)), (angle, raw, flags)
 
 
 def test_sample_records_round_trip(rng):
@@ -57,8 +56,17 @@ def test_sample_value_out_of_20_bits_is_refused():
 
 MESSAGES = [
     DeviceInfo(3, disc_axis=1, radius_m=0.0051, mount_angle_rad=0.01, filter_delay_s=1.5e-3),
-    Status(2, t_now=99, uptime_ms=5, samples_dropped=7, tx_errors=1, frames_sent=1000,
-           disc_rate=99.5, temperature_cC=2512, flags=1),
+    Status(
+        2,
+        t_now=99,
+        uptime_ms=5,
+        samples_dropped=7,
+        tx_errors=1,
+        frames_sent=1000,
+        disc_rate=99.5,
+        temperature_cC=2512,
+        flags=1,
+    ),
     TimesyncReq(255, 1_700_000_000_123_456_789),
     TimesyncResp(1, 1_700_000_000_123_456_789, 4_000_000_000, 4_000_000_050),
     Command(1, 7, struct.pack("<f", 120.0)),

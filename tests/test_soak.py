@@ -90,7 +90,7 @@ def test_live_session_over_a_pty_stays_steady(tmp_path):
     assert s["frames_rejected"] == s["rejected_by_verdict"].get("truncated", 0) <= 1, s
     assert s["samples_lost"] == 0 and s["messages_lost"] == 0, s
     assert s["samples"] > 3 * 4000 * (seconds - 3), s["samples"]
-    settled = rows[len(rows) // 4:]
+    settled = rows[len(rows) // 4 :]
     growth = max(r[1] for r in settled) - settled[0][1]
     assert growth < 25.0, f"RSS grew {growth:.1f} MB: {rows}"
     # Not a timing target (the machine is shared): only that the host keeps up.

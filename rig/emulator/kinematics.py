@@ -57,12 +57,6 @@ def sensor_reading(
     rho = centre[None, :] + radius * u
     v_rel = radius * wd[:, None] * tg
     a_rel = -radius * (wd**2)[:, None] * u + radius * wd_dot[:, None] * tg
-    f = (
-        f_o
-        + np.cross(alpha, rho)
-        + np.cross(w, np.cross(w, rho))
-        + 2.0 * np.cross(w, v_rel)
-        + a_rel
-    )
+    f = f_o + np.cross(alpha, rho) + np.cross(w, np.cross(w, rho)) + 2.0 * np.cross(w, v_rel) + a_rel
     sens = np.cos(tilt) * (np.cos(mount_angle) * u + np.sin(mount_angle) * tg) + np.sin(tilt) * n
     return np.einsum("ij,ij->i", f, sens)

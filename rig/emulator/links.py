@@ -38,8 +38,9 @@ class EmulatedLink:
         return self.emulator.error
 
 
-def start(kind: str, rig: EmulatedRig, *, fd: bool | None = None, clock=time.monotonic,
-          t0: float | None = None) -> EmulatedLink:
+def start(
+    kind: str, rig: EmulatedRig, *, fd: bool | None = None, clock=time.monotonic, t0: float | None = None
+) -> EmulatedLink:
     """Run `rig` behind a link of `kind`; fd picks CAN FD (default: FD where the link has it)."""
     if kind == "pty":
         from .pty_link import PtyEmulator

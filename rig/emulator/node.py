@@ -55,8 +55,9 @@ class Truth:
 
 
 class DiscNode:
-    def __init__(self, cfg: DiscConfig, rig: RigConfig, motion: Motion, seed: np.random.SeedSequence,
-                 record_truth: bool = False):
+    def __init__(
+        self, cfg: DiscConfig, rig: RigConfig, motion: Motion, seed: np.random.SeedSequence, record_truth: bool = False
+    ):
         self.cfg = cfg
         self.rig = rig
         self.motion = motion

@@ -28,8 +28,7 @@ IDLE_DROP_S = 1.0  # s of real time without a byte taken: nobody is reading
 
 
 class PtyEmulator(EmulatorThread):
-    def __init__(self, rig: EmulatedRig, clock=time.monotonic, t0: float | None = None,
-                 link: str | None = None):
+    def __init__(self, rig: EmulatedRig, clock=time.monotonic, t0: float | None = None, link: str | None = None):
         """`link`: also make this path a symlink to the pty, kept across unplug/replug,
         as a USB-serial adapter keeps its /dev/serial/by-id name."""
         super().__init__(rig, clock, t0)

@@ -27,10 +27,7 @@ class EmulatedRig:
         self.cfg = cfg
         self.motion = motion
         seqs = np.random.SeedSequence(seed).spawn(len(cfg.discs))
-        self.nodes = [
-            DiscNode(d, cfg, motion, s, record_truth)
-            for d, s in zip(cfg.discs, seqs, strict=True)
-        ]
+        self.nodes = [DiscNode(d, cfg, motion, s, record_truth) for d, s in zip(cfg.discs, seqs, strict=True)]
         self.t = 0.0
 
     def advance(self, t_until: float) -> list[Emission]:
@@ -56,9 +53,7 @@ class EmulatedRig:
 
     def truth_table(self) -> TruthTable:
         """Truth of every node, merged in time order (the truth CSV's rows)."""
-        return TruthTable.from_nodes(
-            [(n.cfg.node, n.fixed_axis, self.truth(i)) for i, n in enumerate(self.nodes)]
-        )
+        return TruthTable.from_nodes([(n.cfg.node, n.fixed_axis, self.truth(i)) for i, n in enumerate(self.nodes)])
 
     def truth(self, node_index: int) -> Truth:
         parts = self.nodes[node_index].truth

@@ -33,8 +33,14 @@ def _ramp_angle(t: np.ndarray, t0: float, dur: float, angle: float) -> np.ndarra
 class Sway(EulerMotion):
     """2 s at rest (for the rate's rest calibration), then a slow roll/pitch sway."""
 
-    def __init__(self, roll_deg: float = 20.0, pitch_deg: float = 15.0, f_roll: float = 0.11,
-                 f_pitch: float = 0.07, t_still: float = 2.0):
+    def __init__(
+        self,
+        roll_deg: float = 20.0,
+        pitch_deg: float = 15.0,
+        f_roll: float = 0.11,
+        f_pitch: float = 0.07,
+        t_still: float = 2.0,
+    ):
         self.a, self.b = np.radians(roll_deg), np.radians(pitch_deg)
         self.f1, self.f2, self.t_still = f_roll, f_pitch, t_still
 
@@ -199,8 +205,11 @@ SCENARIOS = {
     "vibration": Scenario(_vibration, "sinusoidal shaking: vibration:AXIS,AMP,FREQ"),
     "vibration-band": Scenario(_vibration_band, "band-limited shaking: vibration-band:AXIS,RMS,F_LO,F_HI"),
     "flight": Scenario(lambda _: Flight(), "a quadcopter-like flight, 60 s, repeating"),
-    "paper": Scenario(lambda _: Flight(), "the flight, with the paper's Table 1 sensors and 100 rad/s "
-                      "discs sampled at the four angles", paper_rig),  # fmt: skip
+    "paper": Scenario(
+        lambda _: Flight(),
+        "the flight, with the paper's Table 1 sensors and 100 rad/s discs sampled at the four angles",
+        paper_rig,
+    ),  # fmt: skip
 }
 
 
@@ -220,13 +229,20 @@ def _paper_static(arg: str) -> Motion:
     return _static(arg)
 
 
-SCENARIOS["paper-static"] = Scenario(_paper_static, "at rest (static:ROLL,PITCH[,YAW] arguments), with the "
-                                     "paper's rig: Table 1 sensors, 100 rad/s, four samples a turn", paper_rig)
-SCENARIOS["paper-ratetable"] = Scenario(_ratetable, "rate table (ratetable arguments) with the paper's rig",
-                                        paper_rig)
-SCENARIOS["adxl355-static"] = Scenario(_static, "at rest (static arguments), Table 1 bias and drift with the "
-                                       "ADXL355's own noise: 22.5 ug/sqrt(Hz) through its output low-pass "
-                                       "(correlated samples), free-running 4 kHz", adxl355_rig)
+SCENARIOS["paper-static"] = Scenario(
+    _paper_static,
+    "at rest (static:ROLL,PITCH[,YAW] arguments), with the "
+    "paper's rig: Table 1 sensors, 100 rad/s, four samples a turn",
+    paper_rig,
+)
+SCENARIOS["paper-ratetable"] = Scenario(_ratetable, "rate table (ratetable arguments) with the paper's rig", paper_rig)
+SCENARIOS["adxl355-static"] = Scenario(
+    _static,
+    "at rest (static arguments), Table 1 bias and drift with the "
+    "ADXL355's own noise: 22.5 ug/sqrt(Hz) through its output low-pass "
+    "(correlated samples), free-running 4 kHz",
+    adxl355_rig,
+)
 SCENARIOS["adxl355"] = Scenario(lambda _: Flight(), "the flight, with the adxl355-static rig", adxl355_rig)
 
 
@@ -266,10 +282,15 @@ def _six_position(arg: str) -> Motion:
     return Positions(SIX_POSITIONS, *v)
 
 
-SCENARIOS["six-position"] = Scenario(_six_position, "bench calibration: at rest with each body axis up, then "
-                                     "down; six-position:HOLD[,MOVE] (s, default 2,1)")
-SCENARIOS["diagonal"] = Scenario(lambda _: Static(*DIAGONAL), "at rest with gravity along the body diagonal "
-                                 "(every disc sees it in its plane): where `rig calibrate` sweeps the disc speed")
+SCENARIOS["six-position"] = Scenario(
+    _six_position,
+    "bench calibration: at rest with each body axis up, then down; six-position:HOLD[,MOVE] (s, default 2,1)",
+)
+SCENARIOS["diagonal"] = Scenario(
+    lambda _: Static(*DIAGONAL),
+    "at rest with gravity along the body diagonal "
+    "(every disc sees it in its plane): where `rig calibrate` sweeps the disc speed",
+)
 
 
 class TableAxes(Motion):
@@ -324,6 +345,9 @@ def _table_axes(arg: str) -> Motion:
     return TableAxes(rates)
 
 
-SCENARIOS["ratetable-xyz"] = Scenario(_table_axes, "a vertical-axis rate table about each body axis in turn (+X, "
-                                      "+Y, +Z up): ratetable-xyz:RATE[,RATE...] (rad/s, 3 s each, 2 s at rest "
-                                      "first; `rig calibrate --rate-table`)")
+SCENARIOS["ratetable-xyz"] = Scenario(
+    _table_axes,
+    "a vertical-axis rate table about each body axis in turn (+X, "
+    "+Y, +Z up): ratetable-xyz:RATE[,RATE...] (rad/s, 3 s each, 2 s at rest "
+    "first; `rig calibrate --rate-table`)",
+)

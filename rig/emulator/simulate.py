@@ -39,9 +39,15 @@ def run_id(meta: dict, cfg: RigConfig, duration: float) -> str:
     return hashlib.sha256(blob.encode()).hexdigest()[:16]
 
 
-def simulate(motion: Motion, cfg: RigConfig, duration: float, seed: int,
-             capture: str | Path | None = None, raw_uart: str | Path | None = None,
-             meta: dict | None = None) -> SimulationResult:
+def simulate(
+    motion: Motion,
+    cfg: RigConfig,
+    duration: float,
+    seed: int,
+    capture: str | Path | None = None,
+    raw_uart: str | Path | None = None,
+    meta: dict | None = None,
+) -> SimulationResult:
     rig = EmulatedRig(cfg, motion, seed=seed, record_truth=True)
     timing = UartTiming(cfg.baud)
     head = {"rig": __version__, "source": "simulate", "link": "uart", "baud": cfg.baud, "seed": seed, **(meta or {})}

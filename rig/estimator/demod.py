@@ -30,9 +30,14 @@ TWO_PI = 2.0 * math.pi
 HALF_PI = 0.5 * math.pi
 
 
-def unwrap_turns(angle: np.ndarray, t: np.ndarray, prev_angle: float | None = None,
-                 prev_turns: int = 0, prev_t: float | None = None,
-                 rate_hint: float | None = None) -> np.ndarray:
+def unwrap_turns(
+    angle: np.ndarray,
+    t: np.ndarray,
+    prev_angle: float | None = None,
+    prev_turns: int = 0,
+    prev_t: float | None = None,
+    rate_hint: float | None = None,
+) -> np.ndarray:
     """Whole turns N per sample, so that angle + 2 pi N is continuous (N integer: exact,
     so the phase is the same however the samples were chunked).
 
@@ -47,8 +52,13 @@ def unwrap_turns(angle: np.ndarray, t: np.ndarray, prev_angle: float | None = No
                           math.nan if rate_hint is None else float(rate_hint))  # fmt: skip
 
 
-def unwrap(angle: np.ndarray, t: np.ndarray, prev_phase: float | None = None,
-           prev_t: float | None = None, rate_hint: float | None = None) -> np.ndarray:
+def unwrap(
+    angle: np.ndarray,
+    t: np.ndarray,
+    prev_phase: float | None = None,
+    prev_t: float | None = None,
+    rate_hint: float | None = None,
+) -> np.ndarray:
     """Unwrap encoder angles (rad, [0, 2pi)) into a continuous phase (see unwrap_turns)."""
     if prev_phase is None:
         return angle + TWO_PI * unwrap_turns(angle, t, rate_hint=rate_hint)
@@ -144,8 +154,7 @@ def _window_bounds(t, phi, t_c, turns):
     return i0, i1, inside
 
 
-def _window_sums(cols: np.ndarray, i0: np.ndarray, i1: np.ndarray, axis: int = 0,
-                 padded: bool = False) -> np.ndarray:
+def _window_sums(cols: np.ndarray, i0: np.ndarray, i1: np.ndarray, axis: int = 0, padded: bool = False) -> np.ndarray:
     """Sum of cols[i0:i1] (samples along `axis`, 0 or 1) per window, each summed on its
     own (np.add.reduceat): a window's sums depend only on its samples, never on where
     the arrays begin. Returns (windows, columns). `padded`: the last sample of cols is
@@ -161,12 +170,21 @@ def _window_sums(cols: np.ndarray, i0: np.ndarray, i1: np.ndarray, axis: int = 0
     return out
 
 
-def least_squares(t: np.ndarray, phi: np.ndarray, a: np.ndarray, bad: np.ndarray,
-                  t_out: np.ndarray, turns: float = 1.0, trend: bool = True,
-                  max_gap_s: float = 0.0, model: str | None = None,
-                  t_shift: float = 0.0, origin: int | None = None,
-                  t_rate: np.ndarray | None = None,
-                  trig: tuple[np.ndarray, np.ndarray] | None = None) -> LsResult:
+def least_squares(
+    t: np.ndarray,
+    phi: np.ndarray,
+    a: np.ndarray,
+    bad: np.ndarray,
+    t_out: np.ndarray,
+    turns: float = 1.0,
+    trend: bool = True,
+    max_gap_s: float = 0.0,
+    model: str | None = None,
+    t_shift: float = 0.0,
+    origin: int | None = None,
+    t_rate: np.ndarray | None = None,
+    trig: tuple[np.ndarray, np.ndarray] | None = None,
+) -> LsResult:
     """Fit over `turns` revolutions centred on each t_out + t_shift.
 
     Models (columns; tau = time from the window centre):
@@ -214,7 +232,7 @@ def least_squares(t: np.ndarray, phi: np.ndarray, a: np.ndarray, bad: np.ndarray
     lo, hi = int(i0.min()), int(i1.max())
     e0, e1 = max(lo - 1, 0), min(hi + 1, len(t))
     csteps = np.zeros(e1 - e0, dtype=np.int64)
-    np.cumsum(t[e0 + 1:e1] - t[e0:e1 - 1] > max_gap_s, out=csteps[1:])
+    np.cumsum(t[e0 + 1 : e1] - t[e0 : e1 - 1] > max_gap_s, out=csteps[1:])
     ngap = csteps[np.minimum(i1, len(t) - 1) - e0] - csteps[np.maximum(i0, 1) - 1 - e0]
     # Rows are grouped by a local time origin u = 0 on a fixed grid; per window the
     # sums of u^j X over its samples, from blocks fixed in the stream (kernels.window_sums).
@@ -271,8 +289,9 @@ def _lagrange4(x: np.ndarray, y: np.ndarray, xq: np.ndarray) -> np.ndarray:
     return np.sum(np.prod(num / den, axis=2) * y, axis=1)
 
 
-def four_point(t: np.ndarray, phi: np.ndarray, a: np.ndarray, bad: np.ndarray,
-               max_gap_s: float = 0.0) -> FourPointResult:
+def four_point(
+    t: np.ndarray, phi: np.ndarray, a: np.ndarray, bad: np.ndarray, max_gap_s: float = 0.0
+) -> FourPointResult:
     empty = np.zeros(0)
     none = FourPointResult(empty, empty.astype(np.int64), empty, empty, empty.astype(bool),
                            empty.astype(np.int64), empty)  # fmt: skip

@@ -117,7 +117,7 @@ class _Cal:
         # Keep the newest and the newest at least span_s older (the drift slope's base).
         old = [i for i, ti in enumerate(self.t) if t - ti >= span_s]
         if old:
-            del self.t[:old[-1]], self.b[:old[-1]]
+            del self.t[: old[-1]], self.b[: old[-1]]
 
     def bias(self, t: np.ndarray, drift: str, span_s: float) -> np.ndarray:
         if not self.b:
@@ -143,26 +143,33 @@ class _Samples:
         self._lo = self._hi = 0
         self.origin = 0
 
-    t = property(lambda self: self._t[self._lo:self._hi])
-    t_dev = property(lambda self: self._t_dev[self._lo:self._hi])  # the node's own clock, s
-    phase = property(lambda self: self._phase[self._lo:self._hi])  # unwrapped encoder angle
-    a = property(lambda self: self._a[self._lo:self._hi])
-    bad = property(lambda self: self._bad[self._lo:self._hi])
-    cos = property(lambda self: self._cos[self._lo:self._hi])  # of the phase: computed once per sample
-    sin = property(lambda self: self._sin[self._lo:self._hi])
+    t = property(lambda self: self._t[self._lo : self._hi])
+    t_dev = property(lambda self: self._t_dev[self._lo : self._hi])  # the node's own clock, s
+    phase = property(lambda self: self._phase[self._lo : self._hi])  # unwrapped encoder angle
+    a = property(lambda self: self._a[self._lo : self._hi])
+    bad = property(lambda self: self._bad[self._lo : self._hi])
+    cos = property(lambda self: self._cos[self._lo : self._hi])  # of the phase: computed once per sample
+    sin = property(lambda self: self._sin[self._lo : self._hi])
 
     def __len__(self) -> int:
         return self._hi - self._lo
 
-    def append(self, t: np.ndarray, t_dev: np.ndarray, phase: np.ndarray, a: np.ndarray, bad: np.ndarray,
-               trig: tuple[np.ndarray, np.ndarray]) -> None:
+    def append(
+        self,
+        t: np.ndarray,
+        t_dev: np.ndarray,
+        phase: np.ndarray,
+        a: np.ndarray,
+        bad: np.ndarray,
+        trig: tuple[np.ndarray, np.ndarray],
+    ) -> None:
         n, m = len(t), self._hi - self._lo
         if self._hi + n > len(self._t):  # new arrays: views handed out earlier stay intact
             cap = max(2 * (m + n), 4096)
             for name in ("_t", "_t_dev", "_phase", "_a", "_bad", "_cos", "_sin"):
                 old = getattr(self, name)
                 new = np.zeros(cap, old.dtype)
-                new[:m] = old[self._lo:self._hi]
+                new[:m] = old[self._lo : self._hi]
                 setattr(self, name, new)
             self._lo, self._hi = 0, m
         sl = slice(self._hi, self._hi + n)
@@ -299,11 +306,24 @@ class OnlineEstimator:
     fp_interp         four-point onto the grid: "linear" between its estimates, or "nearest"
     """
 
-    def __init__(self, out_rate_hz: float = 200.0, turns: float = 3.0, trend: bool = True,
-                 history_s: float = 1.0, rest_s: float = 1.0, model: str | None = "quadratic",
-                 still_f: float = 0.02, still_w: float = 0.005, zaru: bool = True,
-                 zaru_max_w: float = 0.2, drift: str = "linear", max_latency_s: float = 0.5,
-                 stall_rate: float = 10.0, fp_interp: str = "linear", drift_span_s: float = 5.0):
+    def __init__(
+        self,
+        out_rate_hz: float = 200.0,
+        turns: float = 3.0,
+        trend: bool = True,
+        history_s: float = 1.0,
+        rest_s: float = 1.0,
+        model: str | None = "quadratic",
+        still_f: float = 0.02,
+        still_w: float = 0.005,
+        zaru: bool = True,
+        zaru_max_w: float = 0.2,
+        drift: str = "linear",
+        max_latency_s: float = 0.5,
+        stall_rate: float = 10.0,
+        fp_interp: str = "linear",
+        drift_span_s: float = 5.0,
+    ):
         self.dt_out = 1.0 / out_rate_hz
         self.turns = turns
         self.model = model or ("trend" if trend else "const")
@@ -434,10 +454,18 @@ class OnlineEstimator:
         n1, n2 = _rotate(p4n[0], p4n[1], cd, sd)
         nan_bad = np.where(ok, 1.0, np.nan)
         return {
-            "f": (f1 * nan_bad, f2 * nan_bad), "var": (r11, r22), "cov": r12,
-            "f4": (q1 / ct, q2 / ct), "f4n": (n1 / ct, n2 / ct), "ok": ok, "dc": (ls.dc + buf.a_ref) * nan_bad,
-            "rate": ls.rate, "sigma": ls.sigma, "sd_dc": np.sqrt(ls.var_dc),
-            "h": (ls.h_f1 / ct**2, ls.h_f2 / ct**2), "fp": fp,
+            "f": (f1 * nan_bad, f2 * nan_bad),
+            "var": (r11, r22),
+            "cov": r12,
+            "f4": (q1 / ct, q2 / ct),
+            "f4n": (n1 / ct, n2 / ct),
+            "ok": ok,
+            "dc": (ls.dc + buf.a_ref) * nan_bad,
+            "rate": ls.rate,
+            "sigma": ls.sigma,
+            "sd_dc": np.sqrt(ls.var_dc),
+            "h": (ls.h_f1 / ct**2, ls.h_f2 / ct**2),
+            "fp": fp,
         }
 
     def _compute(self, t_out: np.ndarray) -> Estimates:
@@ -598,7 +626,7 @@ class OnlineEstimator:
         new = {"t": t_out, "f": f, "x": x, "sd": sd, "ok": valid}
         rows = {key: np.concatenate((self.rows[key], v)) if self.rows else v for key, v in new.items()}
         n = self.n_rest
-        self.rows = {key: v[-(n - 1):] for key, v in rows.items()} if n > 1 else {}
+        self.rows = {key: v[-(n - 1) :] for key, v in rows.items()} if n > 1 else {}
         m = len(rows["t"])
         events: list[float] = []
         if m < n:
@@ -723,7 +751,7 @@ class OnlineEstimator:
             w0 = w[i_row] if np.all(np.isfinite(w[i_row])) else np.zeros(3)
             self.attitude.start(q0, w0)
             q[i_row] = q0
-            q[i_row + 1:] = self.attitude.advance(w[i_row + 1:], self.dt_out)
+            q[i_row + 1 :] = self.attitude.advance(w[i_row + 1 :], self.dt_out)
             self._pending_att = None
         elif self.attitude.q_group is not None:
             q = self.attitude.advance(w, self.dt_out)

@@ -142,9 +142,7 @@ def check_message(raw: bytes | bytearray | memoryview) -> Header:
     if mtype not in _PAYLOAD_MIN:
         raise ProtocolError("unknown_type", f"type 0x{mtype:02x}")
     if length < _PAYLOAD_MIN[mtype]:
-        raise ProtocolError(
-            "malformed", f"{MsgType(mtype).name} payload {length} < {_PAYLOAD_MIN[mtype]} bytes"
-        )
+        raise ProtocolError("malformed", f"{MsgType(mtype).name} payload {length} < {_PAYLOAD_MIN[mtype]} bytes")
     if mtype == _SAMPLES and (length - SAMPLES_HEADER.size) % SAMPLE_RECORD_SIZE:
         raise ProtocolError("malformed", f"SAMPLES payload {length} is not 12 + 5*n")
     return Header(version, mtype, node, seq, length)
