@@ -346,19 +346,21 @@ class Session:
     def _record_read(self, t: float, records: list) -> None:
         """One read's records, together: a record from the other thread (a command sent)
         must not fall between them, or a replay would cut the read in two (pipeline.replay_records)."""
-        if self.capture is not None:
+        cap = self.capture  # once: the owner may set it to None meanwhile (the other thread)
+        if cap is not None:
             with self._cap_lock:
                 try:
                     for kind, channel, payload in records:
-                        self.capture.write(kind, channel, t, payload)
+                        cap.write(kind, channel, t, payload)
                 except ValueError:  # closed by its owner while the reader ran on
                     pass
 
     def _event(self, t: float, fields: dict) -> None:
-        if self.capture is not None:
+        cap = self.capture
+        if cap is not None:
             with self._cap_lock:
                 try:
-                    self.capture.event(t, **fields)
+                    cap.event(t, **fields)
                 except ValueError:
                     pass
 
@@ -397,7 +399,7 @@ class Session:
         while self.now() < end:
             self.poll()
             for n, st in self.pipeline.tracker.nodes.items():
-                for a in st.acks[seen.get(n, 0):]:
+                for a in st.acks[seen.get(n, 0) :]:
                     if a.cmd_seq == seq and a.opcode == cmd.opcode:
                         got[n] = a
             if expect and expect <= set(got):
@@ -527,9 +529,14 @@ class Session:
         out = {
             "link_gaps": [{"lost": a, "back": b} for a, b in self.gaps],
             "port_gaps": [{"channel": c, "lost": a, "back": b} for c, a, b in self.port_gaps],
-            "rx_queue": {"limit": q.max_units, "unit": _unit(self.kind), "peak": q.peak, "overruns": q.overruns,
-                         "dropped": {str(k): v for k, v in sorted(q.dropped.items())},
-                         "dropped_chunks": q.dropped_chunks},  # fmt: skip
+            "rx_queue": {
+                "limit": q.max_units,
+                "unit": _unit(self.kind),
+                "peak": q.peak,
+                "overruns": q.overruns,
+                "dropped": {str(k): v for k, v in sorted(q.dropped.items())},
+                "dropped_chunks": q.dropped_chunks,
+            },  # fmt: skip
         }
         out["gap_seconds"] = self.gap_seconds()
         out["link_down_since"] = self._down_since  # None unless the link was lost and not back at the end

@@ -63,8 +63,12 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--dir", type=Path, help="with --emulate: keep the captures here (default: a temporary folder)")
     p.add_argument("--record-static", type=Path, metavar="CAPTURE",
                    help="live: record the six static positions into CAPTURE (prompted on a terminal)")  # fmt: skip
-    p.add_argument("--record-sweep", type=Path, metavar="CAPTURE",
-                   help="live: step every disc's speed (SET_SPEED), each step held once settled, into CAPTURE")
+    p.add_argument(
+        "--record-sweep",
+        type=Path,
+        metavar="CAPTURE",
+        help="live: step every disc's speed (SET_SPEED), each step held once settled, into CAPTURE",
+    )
     p.add_argument("--hold", type=float, default=2.0, help="live: how long each position or speed is held still, s "
                    "(default 2)")  # fmt: skip
     p.add_argument("--timeout", type=float, default=120.0,
@@ -82,9 +86,7 @@ def add_parser(subparsers) -> argparse.ArgumentParser:
         help="send the result to the nodes (SET_CALIBRATION) over --serial/--can, then check DEVICE_INFO",
     )
     p.add_argument("--serial", metavar="PORT", help="serial port of the rig (--send, --record-*)")
-    p.add_argument(
-        "--can", metavar="INTERFACE:CHANNEL", help="python-can interface and channel (--send, --record-*)"
-    )
+    p.add_argument("--can", metavar="INTERFACE:CHANNEL", help="python-can interface and channel (--send, --record-*)")
     p.add_argument("--baud", type=int, default=3_000_000, help="serial bit rate (default 3000000)")
     _add_can(p)
     p.set_defaults(func=run)
@@ -281,13 +283,14 @@ def _record(args) -> int:
     from ..pipeline import Pipeline
     from ..protocol.messages import BROADCAST_NODE, Command, Opcode
     from .bench import SWEEP_FACTORS
-    from .live import SampleMonitor, record_static, record_sweep, tty_prompt, wait_sweep_orientation
+    from .live import KEEP_S, SampleMonitor, record_static, record_sweep, tty_prompt, wait_sweep_orientation, warm_up
 
+    warm_up()  # the hold finder compiled (a machine's first run) before the link opens and data piles up
     try:
         link, where = _link(args)
     except UsageError as e:
         return _fail(str(e))
-    monitor = SampleMonitor()
+    monitor = SampleMonitor(keep_s=max(KEEP_S, 4 * args.hold))  # a long --hold needs a longer window
     pipeline = Pipeline(estimator=monitor, keep_estimates=False)  # type: ignore[arg-type]
     session = Session(link, pipeline, status_line=False)
     interactive = not args.no_prompt and sys.stdin.isatty()

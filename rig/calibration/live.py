@@ -1,11 +1,14 @@
 """Recording the bench procedures on a connected rig, watching the data as it arrives.
 
 A `SampleMonitor` takes the estimator's place in the host's Pipeline: it keeps
-the last few seconds of every node's samples (after the same decoders and node
-tracker) and finds the holds in them by the rule the fit uses
-(`segments.find_holds`). So the recorder waits exactly as long as the fit needs,
-never a fixed time: a disc that settles slowly is waited for, a quick one is
-not, and a hold the fit would not accept is not taken as done.
+every node's samples (after the same decoders and node tracker) from a few
+seconds before the newest the recorder has looked at, and finds the holds in
+them by the rule the fit uses (`segments.find_holds`). So the recorder waits
+exactly as long as the fit needs, never a fixed time: a disc that settles slowly
+is waited for, a quick one is not, and a hold the fit would not accept is not
+taken as done. How often it looks does not matter: a look that comes late (a
+busy host, a first compile) sees every hold since the last look in full, and
+every hold a look finds is taken, not only the newest.
 
 * Speed sweep: SET_SPEED to every node, then wait for a hold (body still, every
   disc steady within 2 % of its new speed) of `hold_s`; next step.
@@ -34,7 +37,8 @@ from .extract import CALIBRATED_FIELDS, CalibrationError, Capture, disc_samples
 from .procedures import G_STANDARD, MIN_INPLANE_G, POSITION_NAMES, label_position, rough_body_f
 from .segments import find_holds, window_terms
 
-KEEP_S = 8.0  # s of samples kept per node: the longest hold looked for, and some
+KEEP_S = 8.0  # s of samples kept per node before the newest looked at: the longest hold looked for, and some
+MAX_KEEP_S = 60.0  # and at most this before the newest sample (nobody looking: a prompt waiting for Enter)
 CHECK_S = 0.2  # how often the holds are looked for
 END_SLACK_S = 0.6  # a hold ending this close to the newest samples is the current one (the
 # coarse fits need a turn or two past a point, and find_holds trims its edges)
@@ -65,10 +69,12 @@ class LiveHold:
 class SampleMonitor:
     """The Pipeline's estimator, for recording: keeps recent samples, finds the current hold."""
 
-    def __init__(self, keep_s: float = KEEP_S):
+    def __init__(self, keep_s: float = KEEP_S, max_keep_s: float = MAX_KEEP_S):
         self.keep_s = keep_s
+        self.max_keep_s = max(max_keep_s, keep_s)
         self.parts: dict[int, list[NodeSamples]] = {}
         self.infos: dict[int, DeviceInfo] = {}
+        self.looked_to = -math.inf  # host time: the end of the samples `holds` last looked at
 
     # -------------------------------------------------- what the Pipeline calls
 
@@ -81,7 +87,11 @@ class SampleMonitor:
         self.infos[ns.node] = info
         if len(ns.t):
             parts.append(ns)
-            while parts and parts[0].t[-1] < ns.t[-1] - self.keep_s:
+            # keep_s before what was looked at last, not before the newest sample: samples
+            # nobody has looked at yet stay (a hold the last look saw beginning is seen whole)
+            newest = float(ns.t[-1])
+            keep_from = max(min(self.looked_to, newest) - self.keep_s, newest - self.max_keep_s)
+            while parts and parts[0].t[-1] < keep_from:
                 parts.pop(0)
 
     def update(self, min_rows: int = 1) -> Estimates:
@@ -100,12 +110,14 @@ class SampleMonitor:
     def holds(self, min_s: float) -> list[LiveHold]:
         """The holds of at least min_s in the samples kept (every disc present), oldest first.
         All of them, not only the one going on: a check that comes late (a busy host) still
-        sees a hold that has just ended."""
+        sees the holds that have ended since the last one (their samples are kept until
+        looked at)."""
         cap = self.capture()
         if len(cap.discs) < 3:
             return []
         found = find_holds(cap, min_s)
         t_end = min(float(d.t[-1]) for d in cap.discs.values())
+        self.looked_to = max(self.looked_to, t_end)
         out = []
         for i, hold in enumerate(found):
             wins = {axis: window_terms(d, [hold]) for axis, d in cap.discs.items()}
@@ -138,11 +150,12 @@ def _say(msg: str) -> None:
     print(msg, file=sys.stderr, flush=True)
 
 
-def wait_hold(session, monitor: SampleMonitor, min_s: float, timeout_s: float, accept: Callable[[LiveHold], bool],
-              why: Callable[[], str], seen: Callable[[LiveHold], None] | None = None) -> LiveHold:  # fmt: skip
-    """Poll the session until a hold of min_s (newest first) passes `accept`; CalibrationError
-    with `why()` after timeout_s. `seen` is told of the newest hold when none passes (to say
-    what is wrong)."""
+def wait_holds(session, monitor: SampleMonitor, min_s: float, timeout_s: float,
+               accept: Callable[[LiveHold], bool], why: Callable[[], str],
+               seen: Callable[[LiveHold], None] | None = None) -> list[LiveHold]:  # fmt: skip
+    """Poll the session until holds of min_s pass `accept`: every one that does in that look,
+    oldest first; CalibrationError with `why()` after timeout_s. `seen` is told of the newest
+    hold when none passes (to say what is wrong)."""
     end = session.now() + timeout_s
     next_check = session.now()
     while True:
@@ -151,14 +164,20 @@ def wait_hold(session, monitor: SampleMonitor, min_s: float, timeout_s: float, a
         if now >= next_check:
             session.pipeline.flush_held()
             holds = monitor.holds(min_s)
-            for h in reversed(holds):
-                if accept(h):
-                    return h
+            ok = [h for h in holds if accept(h)]
+            if ok:
+                return ok
             if holds and seen is not None:
                 seen(holds[-1])
             next_check = session.now() + CHECK_S
         if now > end:
             raise CalibrationError(why())
+
+
+def wait_hold(session, monitor: SampleMonitor, min_s: float, timeout_s: float, accept: Callable[[LiveHold], bool],
+              why: Callable[[], str], seen: Callable[[LiveHold], None] | None = None) -> LiveHold:  # fmt: skip
+    """`wait_holds`, the newest hold that passes."""
+    return wait_holds(session, monitor, min_s, timeout_s, accept, why, seen)[-1]
 
 
 def tty_prompt(session, stream=None, out=None) -> Callable[[str], None]:
@@ -244,10 +263,13 @@ def record_static(session, monitor: SampleMonitor, hold_s: float, timeout_s: flo
     once = _Once()
 
     def seen(h: LiveHold, want: str | None = None) -> None:
-        if not once.first(h):
+        # where the rig rests now, once a hold: not a hold that has ended (the rig is being
+        # turned), nor the wanted position (still too short in the capture)
+        if not h.current or not once.first(h):
             return
         if want is not None:
-            say(f"  the rig rests with {h.name} up, not {want}: turn it so {want} points up")
+            if h.name != want:
+                say(f"  the rig rests with {h.name} up, not {want}: turn it so {want} points up")
         elif h.position < 0:
             say(f"  the rig rests at none of the six positions (f = {np.array2string(h.f, precision=2)} m/s^2)")
 
@@ -265,15 +287,20 @@ def record_static(session, monitor: SampleMonitor, hold_s: float, timeout_s: flo
 
             def why() -> str:
                 missing = [p for p in PROMPT_ORDER if p not in done]
-                return (f"static positions: {', '.join(missing)} not held still for {hold_s:g} s within "
-                        f"{timeout_s:g} s (done: {', '.join(done) or 'none'})")
+                return (
+                    f"static positions: {', '.join(missing)} not held still for {hold_s:g} s within "
+                    f"{timeout_s:g} s (done: {', '.join(done) or 'none'})"
+                )
 
             if left <= 0:
                 raise CalibrationError(why())
-            h = wait_hold(session, monitor, hold_s, left,
-                          lambda h: in_capture(h) and h.position >= 0 and h.name not in done, why, seen)
-            done[h.name] = h
-            say(f"  {h.name} up: held {h.t1 - h.t0:.1f} s ({len(done)}/{len(PROMPT_ORDER)})")
+            # every new position this look found: one look may see several (it came late)
+            for h in wait_holds(session, monitor, hold_s, left,
+                                lambda h: in_capture(h) and h.position >= 0 and h.name not in done, why,
+                                seen):  # fmt: skip
+                if h.name not in done:  # (the same position held twice in one look: the first)
+                    done[h.name] = h
+                    say(f"  {h.name} up: held {h.t1 - h.t0:.1f} s ({len(done)}/{len(PROMPT_ORDER)})")
         return done
     for want in PROMPT_ORDER:
         ask(f"turn the rig so {want} points up, then press Enter")
@@ -285,3 +312,17 @@ def record_static(session, monitor: SampleMonitor, hold_s: float, timeout_s: flo
         done[want] = h
         say(f"  {want} up: held {h.t1 - h.t0:.1f} s")
     return done
+
+
+def warm_up() -> None:
+    """Look for holds once in made-up samples (2 s of three discs at rest): the compiled loops
+    of the fit are loaded (on a machine's first run: compiled, seconds) before a rig's data
+    arrives, not at the first look at it."""
+    monitor = SampleMonitor()
+    t = np.arange(2000) * 1e-3
+    phase = 100.0 * t
+    for axis in range(3):
+        ns = NodeSamples(axis + 1, t, t, np.arange(len(t)), phase % (2 * math.pi), np.cos(phase),
+                         np.zeros(len(t), dtype=bool), 0)  # fmt: skip
+        monitor.add(ns, DeviceInfo(axis + 1, disc_axis=axis, odr_hz=1000.0))
+    monitor.holds(0.5)

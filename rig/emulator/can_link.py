@@ -53,6 +53,7 @@ from .rig import EmulatedRig
 from .runner import EmulatorThread
 
 MAX_WAIT_S = 0.001  # longest sleep: the clock may run faster than real time (tests)
+RX_STALL_S = 0.02  # reads further apart than this: the thread stalled (it reads every MAX_WAIT_S or so)
 SLCAN_DLC = {n: i for i, n in enumerate((0, 1, 2, 3, 4, 5, 6, 7, 8, 12, 16, 20, 24, 32, 48, 64))}
 SLCAN_LEN = {v: k for k, v in SLCAN_DLC.items()}
 
@@ -78,6 +79,7 @@ class _CanEmulator(EmulatorThread):
         super().__init__(rig, clock, t0)
         self.fd = fd
         self.rx = CanDecoder()
+        self._last_look = self._rx_clock = 0.0  # rig time of the last read; the nodes' receive clock
         self.tx_dropped_frames = 0
         self.frames_sent = 0
         self.faults = CanFaults()
@@ -165,9 +167,16 @@ class _CanEmulator(EmulatorThread):
             self._send_error_frames(errors)
         if out:
             self._send_frames(out)
+        # The nodes time reassembly on when frames arrive (SPEC 6.4), as a controller stamps
+        # them, not on when this thread reads them: it may stall between two reads (a host
+        # in the same process, a loaded machine) and would time out a command the host sent
+        # in one go. Their receive clock runs with the rig's but skips this thread's stalls.
+        looked = self.now()
+        self._rx_clock += min(max(looked - self._last_look, 0.0), RX_STALL_S)
+        self._last_look = looked
         frames = self._received_frames()
         if frames:
-            for header, msg in self.rx.feed(frames, now):
+            for header, msg in self.rx.feed(frames, self._rx_clock):
                 self.rig.receive(now, header, msg)
         self._wait(min(max(self.rig.next_event_time() - self.now(), 0.0), MAX_WAIT_S))
 
@@ -531,4 +540,3 @@ class SocketcandEmulator(_CanEmulator):
         self._drop_client()
         if self.server is not None:
             self.server.close()
-
