@@ -692,6 +692,8 @@ def _add_outputs(p: argparse.ArgumentParser) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from .emulator.links import LINKS as EMULATED_LINKS
+
     p = argparse.ArgumentParser(prog="rig", description="Bench software for a gyro-free IMU made of three "
                                 "spinning discs: simulate, replay, report, run, ctl, emulate, screenshot, "
                                 "calibrate, characterize.")  # fmt: skip
@@ -733,7 +735,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_can(u)
     u.add_argument(
         "--link",
-        choices=("pty", "ptys", "virtual", "slcan", "socketcand"),
+        choices=EMULATED_LINKS,
         default="pty",
         help="with --emulate: the link the emulated rig sits behind: pty (one shared UART), ptys "
         "(one UART per disc), virtual, slcan, socketcand (default pty)",
@@ -771,7 +773,7 @@ def build_parser() -> argparse.ArgumentParser:
     e = sub.add_parser("emulate", help="run the emulated prototype alone and print where to connect")
     e.add_argument(
         "--link",
-        choices=("pty", "ptys", "virtual", "slcan", "socketcand"),
+        choices=EMULATED_LINKS,
         default="pty",
         help="pty: one shared UART; ptys: one UART per disc; slcan: an SLCAN adapter on a pty; "
         "socketcand: a server on 127.0.0.1 (default pty)",
