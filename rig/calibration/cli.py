@@ -145,13 +145,22 @@ def run(args) -> int:
     return 0
 
 
+def _cell(value: float, sigma: float) -> str:
+    """A value to the decimal of its sigma's second digit (4.9982 ±0.00031 -> 4.99820 ±0.00031),
+    so a column's values line up with what they are good to."""
+    if not (math.isfinite(value) and math.isfinite(sigma) and sigma > 0):
+        return f"{value:>13.5g} ±{sigma:<9.2g}"
+    decimals = min(max(1 - math.floor(math.log10(sigma)), 0), 9)
+    return f"{value:>13.{decimals}f} ±{sigma:<9.2g}"
+
+
 def summary(cal) -> str:
     from .procedures import PARAMS
 
     lines = [f"{'node':<6}{'axis':<5}" + "".join(f"{label + (f' ({u})' if u else ''):>24}"
                                                for label, _, u in SHOWN.values())]  # fmt: skip
     for n in sorted(cal.nodes.values(), key=lambda n: n.node):
-        cells = "".join(f"{n.value[k] * s:>13.5g} ±{n.sigma[k] * s:<9.2g}" for k, (_, s, _) in SHOWN.items())
+        cells = "".join(_cell(n.value[k] * s, n.sigma[k] * s) for k, (_, s, _) in SHOWN.items())
         lines.append(f"{n.node:<6}{n.axis:<5}{cells}")
     assert set(SHOWN) == set(PARAMS)
     table = [n for n in sorted(cal.nodes.values(), key=lambda n: n.node) if "rate_scale" in n.diagnostics]
