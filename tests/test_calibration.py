@@ -23,12 +23,13 @@ from rig.calibration.bench import emulate_procedures
 from rig.calibration.calfile import CalibrationFile, CalibrationFileError, NodeCalibration
 from rig.calibration.calibrate import calibrate, split_delay
 from rig.calibration.extract import CalibrationError
-from rig.calibration.live import PROMPT_ORDER, warm_up
+from rig.calibration.live import PROMPT_ORDER
 from rig.cli import main
 from rig.config import ConfigError, load_rig
 from rig.emulator.motion import EulerMotion
 from rig.emulator.scenarios import lookup
 from rig.emulator.simulate import simulate
+from rig.estimator.kernels import warm_up
 from rig.estimator.online import OnlineEstimator
 from rig.evaluate import truth_at
 from rig.report import replay

@@ -287,14 +287,14 @@ def _record(args) -> int:
     """The live procedures: the static positions, then the speed sweep (either or both)."""
     from .. import __version__
     from ..capture import CaptureWriter
-    from ..cli import UsageError
+    from ..cli import UsageError, _prepare_estimator
     from ..host import CommandError, Session
     from ..pipeline import Pipeline
     from ..protocol.messages import BROADCAST_NODE, Command, Opcode
     from .bench import SWEEP_FACTORS
-    from .live import KEEP_S, SampleMonitor, record_static, record_sweep, tty_prompt, wait_sweep_orientation, warm_up
+    from .live import KEEP_S, SampleMonitor, record_static, record_sweep, tty_prompt, wait_sweep_orientation
 
-    warm_up()  # the hold finder compiled (a machine's first run) before the link opens and data piles up
+    _prepare_estimator()  # the fit's compiled loops loaded before the link opens and data piles up
     try:
         link, where = _link(args)
     except UsageError as e:

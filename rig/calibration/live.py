@@ -312,17 +312,3 @@ def record_static(session, monitor: SampleMonitor, hold_s: float, timeout_s: flo
         done[want] = h
         say(f"  {want} up: held {h.t1 - h.t0:.1f} s")
     return done
-
-
-def warm_up() -> None:
-    """Look for holds once in made-up samples (2 s of three discs at rest): the compiled loops
-    of the fit are loaded (on a machine's first run: compiled, seconds) before a rig's data
-    arrives, not at the first look at it."""
-    monitor = SampleMonitor()
-    t = np.arange(2000) * 1e-3
-    phase = 100.0 * t
-    for axis in range(3):
-        ns = NodeSamples(axis + 1, t, t, np.arange(len(t)), phase % (2 * math.pi), np.cos(phase),
-                         np.zeros(len(t), dtype=bool), 0)  # fmt: skip
-        monitor.add(ns, DeviceInfo(axis + 1, disc_axis=axis, odr_hz=1000.0))
-    monitor.holds(0.5)
