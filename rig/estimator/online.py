@@ -198,6 +198,7 @@ class _DiscBuffer:
     fp_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
     fp_wd: np.ndarray = field(default_factory=lambda: np.zeros(0))
     fp_k: np.ndarray = field(default_factory=lambda: np.zeros(0, np.int64))
+    time_steps: int = 0  # host time stepped back between two blocks of samples
 
     t = property(lambda self: self.samples.t)
     phase = property(lambda self: self.samples.phase)
@@ -359,6 +360,12 @@ class OnlineEstimator:
             return
         if buf.a_ref is None:
             buf.a_ref = float(ns.accel[0])
+        if len(buf.samples) and ns.t[0] <= buf.samples.t[-1]:
+            # Host time stepped back (a clock map's first estimates, from a backlog read in
+            # one go): windows are found by time, so the samples before the step are let go
+            # (stream positions go on; calibrations and the grid are kept).
+            buf.samples.drop(len(buf.samples))
+            buf.time_steps += 1
         # Unwrapped, and the rate that guides it across gaps measured, on the node's own clock:
         # host times bunch up in a backlog (a host joining a streaming rig) and the turns a
         # gap held would be miscounted, a disc rate 2 pi / window off in every window over it.
