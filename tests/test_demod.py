@@ -5,7 +5,7 @@ import math
 import numpy as np
 import pytest
 
-from rig.estimator.demod import MODELS, four_point, least_squares, unwrap, unwrap_turns
+from rig.estimator.demod import ANCHOR_S, MODELS, four_point, least_squares, unwrap, unwrap_turns
 
 W = 100.0  # rad/s
 
@@ -152,7 +152,10 @@ def test_least_squares_does_not_depend_on_how_rows_and_samples_are_split(rng, bl
     for n_rows in (1, 7, 50):
         for s in range(0, len(t_out), n_rows):
             rows = slice(s, s + n_rows)
-            lo, hi = np.searchsorted(t, [t_out[rows][0] - 0.15, t_out[rows][-1] + 0.15])
+            # From a sample before the first row's window anchor (demod.ANCHOR_S grid) on.
+            anchor = math.floor(t_out[rows][0] / ANCHOR_S) * ANCHOR_S
+            lo, hi = np.searchsorted(t, [min(t_out[rows][0] - 0.15, anchor), t_out[rows][-1] + 0.15])
+            lo = max(int(lo) - 1, 0)
             part = least_squares(t[lo:hi], phi[lo:hi], a[lo:hi], bad[lo:hi], t_out[rows], 3.0,
                                  model="quadratic", max_gap_s=3 / 4000,
                                  origin=int(lo) if blocked else None)  # fmt: skip

@@ -312,6 +312,34 @@ def test_disc_rate_is_right_when_host_time_steps():
     assert np.allclose(e.disc_rate[rows], w, rtol=2e-3), np.nanmin(e.disc_rate, axis=0)
 
 
+# ---------------------------------------------------------------- compiled kernels
+
+
+def test_warm_up_reaches_every_kernel_with_the_argument_types_real_data_has():
+    """A kernel first met with new argument types compiles then (seconds, while a live
+    link streams into an unread port): the warm-up must leave nothing to compile."""
+    from numba.core.registry import CPUDispatcher
+
+    from rig.emulator.config import default_rig
+    from rig.emulator.motion import Static
+    from rig.emulator.rig import EmulatedRig
+    from rig.estimator import kernels
+    from rig.pipeline import Pipeline
+    from rig.protocol.uart import frame
+
+    kernels.warm_up()
+    compiled = {name: f for name, f in vars(kernels).items() if isinstance(f, CPUDispatcher)}
+    before = {name: len(f.signatures) for name, f in compiled.items()}
+    rig = EmulatedRig(default_rig(), Static(10.0, -5.0), seed=3)
+    p = Pipeline()
+    for t in np.arange(0.25, 3.01, 0.25):
+        p.feed_uart(b"".join(frame(em.message) for em in rig.advance(t)), float(t))
+    p.finish()
+    assert len(p.estimates()) > 300 and p.estimator.discs[0].cal.b  # through a still period
+    after = {name: len(f.signatures) for name, f in compiled.items()}
+    assert after == before, {name: (before[name], after[name]) for name in after if after[name] != before[name]}
+
+
 def test_host_time_stepping_back_between_reads_lets_the_samples_before_go():
     """A host that reads a backlog in one go (1 s of messages stamped with one read time)
     gets a clock map whose first estimates step the host times of the next read back by

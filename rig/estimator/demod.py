@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..protocol.messages import ANGLE_COUNTS
-from .kernels import solve_windows, table_cos_sin, window_sums
+from .kernels import LS_COLS, four_point_rows, ls_rows, table_cos_sin, window_bounds, window_sums
 from .kernels import unwrap_turns as _unwrap_kernel
 
 TWO_PI = 2.0 * math.pi
@@ -145,15 +145,6 @@ class LsResult:
     cov_f12: np.ndarray  # covariance of f1 and f2 (the fit's own)
 
 
-def _window_bounds(t, phi, t_c, turns):
-    phi_c = np.interp(t_c, t, phi)
-    half = math.pi * turns
-    i0 = np.searchsorted(phi, phi_c - half, side="left")
-    i1 = np.searchsorted(phi, phi_c + half, side="left")
-    inside = (t_c >= t[0]) & (t_c <= t[-1]) & (phi_c - half >= phi[0]) & (phi_c + half <= phi[-1])
-    return i0, i1, inside
-
-
 def _window_sums(cols: np.ndarray, i0: np.ndarray, i1: np.ndarray, axis: int = 0, padded: bool = False) -> np.ndarray:
     """Sum of cols[i0:i1] (samples along `axis`, 0 or 1) per window, each summed on its
     own (np.add.reduceat): a window's sums depend only on its samples, never on where
@@ -203,7 +194,9 @@ def least_squares(
     `origin`: the position of sample 0 in the whole stream (samples since it
     began), if known: the window sums then come from blocks fixed in the stream
     (faster); without it each window is summed on its own. Either way a row does
-    not depend on how the stream was cut.
+    not depend on how the stream was cut, as long as the samples given start before
+    the window anchor of the first row (ANCHOR_S grid, at or before t_out[0] + t_shift)
+    or at the first sample there is.
     `t_rate`: the sample times the disc rate is measured against, if not `t`
     (the node's own clock: free of the steps and slewing of a host-time map).
     `trig`: cos and sin of phi, if the caller has them (cos_sin: computed once per sample).
@@ -221,50 +214,24 @@ def least_squares(
     t_c = t_out + t_shift
     if max_gap_s <= 0:
         max_gap_s = 3.0 * float(np.median(np.diff(t)))
-    i0, i1, inside = _window_bounds(t, phi, t_c, turns)
-    i1 = np.maximum(i1, i0)
+    i0, i1, ok = window_bounds(t, phi, t_c, math.pi * turns, max_gap_s)
     lay = _layout(model)
-    top = lay.top
-    # Steps longer than max_gap_s inside the window and the two across its edges (the
-    # steps into samples i0 .. i1): a window whose edge falls in a gap is missing part
-    # of its turn. Counted over the samples the windows touch: csteps[j - e0] is the
-    # number of long steps into samples e0 + 1 .. j (integer counts: exact).
-    lo, hi = int(i0.min()), int(i1.max())
-    e0, e1 = max(lo - 1, 0), min(hi + 1, len(t))
-    csteps = np.zeros(e1 - e0, dtype=np.int64)
-    np.cumsum(t[e0 + 1 : e1] - t[e0 : e1 - 1] > max_gap_s, out=csteps[1:])
-    ngap = csteps[np.minimum(i1, len(t) - 1) - e0] - csteps[np.maximum(i0, 1) - 1 - e0]
     # Rows are grouped by a local time origin u = 0 on a fixed grid; per window the
     # sums of u^j X over its samples, from blocks fixed in the stream (kernels.window_sums).
     anchor = np.floor(t_c / ANCHOR_S) * ANCHOR_S
     if trig is None:
+        hi = int(i1.max())  # (the window sums' running block sums start at the first row's anchor)
         c, sn = np.zeros(len(t)), np.zeros(len(t))
-        c[lo:hi], sn[lo:hi] = np.cos(phi[lo:hi]), np.sin(phi[lo:hi])  # only the samples a window touches
+        c[:hi], sn[:hi] = np.cos(phi[:hi]), np.sin(phi[:hi])
     else:
         c, sn = trig
-    w = window_sums(t, c, sn, a, bad.astype(np.float64), i0.astype(np.int64), i1.astype(np.int64), anchor,
-                    -1 if origin is None else int(origin), top)  # fmt: skip
-    saa, nbad = w[:, _BASE.index("aa"), 0], w[:, _BASE.index("bad"), 0]
-    n = (i1 - i0).astype(np.float64)
-    ok = inside & (n >= p + 1) & (nbad == 0) & (ngap == 0)
+    w = window_sums(t, c, sn, a, bad.astype(np.float64), i0, i1, anchor, -1 if origin is None else int(origin),
+                    lay.top)  # fmt: skip
     # Shifted to tau = time from the window centre, assembled and solved per window
     # (kernels.solve_windows); a row's value depends on its own sums only.
-    x, inv, xr, ok = solve_windows(w, anchor - t_c, ok, lay.m_x, lay.m_q, lay.r_x, lay.r_q, lay.binom)
-    rss = np.maximum(saa - xr, 0.0)
-    sigma2 = rss / np.maximum(n - p, 1)
-    i_last = np.minimum(np.maximum(i1 - 1, 0), len(t) - 1)
-    i_first = np.minimum(i0, len(t) - 1)
-    tr = t if t_rate is None else t_rate
-    rate = (phi[i_last] - phi[i_first]) / np.maximum(tr[i_last] - tr[i_first], 1e-12)
-    res = LsResult(
-        t=t_out, f1=x[:, 0], f2=x[:, 1], dc=x[:, 2],
-        var_f1=sigma2 * inv[:, 0], var_f2=sigma2 * inv[:, 1], var_dc=sigma2 * inv[:, 2],
-        sigma=np.sqrt(sigma2), rate=rate, n=(i1 - i0), valid=ok,
-        h_f1=inv[:, 0].copy(), h_f2=inv[:, 1].copy(), cov_f12=sigma2 * inv[:, 3],
-    )  # fmt: skip
-    for name in ("f1", "f2", "dc", "var_f1", "var_f2", "var_dc", "sigma", "rate", "h_f1", "h_f2", "cov_f12"):
-        getattr(res, name)[~ok] = np.nan
-    return res
+    cols, ok = ls_rows(w, anchor - t_c, ok, i0, i1, phi, t if t_rate is None else t_rate, p, lay.m_x, lay.m_q,
+                       lay.r_x, lay.r_q, lay.binom)  # fmt: skip
+    return LsResult(t=t_out, n=i1 - i0, valid=ok, **{name: cols[:, j] for j, name in enumerate(LS_COLS)})
 
 
 @dataclass
@@ -280,48 +247,19 @@ class FourPointResult:
     rate: np.ndarray  # disc rate between crossings k-2 and k, rad/s
 
 
-def _lagrange4(x: np.ndarray, y: np.ndarray, xq: np.ndarray) -> np.ndarray:
-    """Cubic Lagrange interpolation through 4 nodes per row (x, y of shape (k, 4)):
-    sum_j y_j prod_{m != j} (xq - x_m) / (x_j - x_m)."""
-    own = np.eye(4, dtype=bool)  # the factor m == j: 1
-    num = np.where(own, 1.0, (xq[:, None] - x)[:, None, :])
-    den = np.where(own, 1.0, x[:, :, None] - x[:, None, :])
-    return np.sum(np.prod(num / den, axis=2) * y, axis=1)
-
-
 def four_point(
     t: np.ndarray, phi: np.ndarray, a: np.ndarray, bad: np.ndarray, max_gap_s: float = 0.0
 ) -> FourPointResult:
-    empty = np.zeros(0)
-    none = FourPointResult(empty, empty.astype(np.int64), empty, empty, empty.astype(bool),
-                           empty.astype(np.int64), empty)  # fmt: skip
+    """The paper's method on free-running samples: the signal interpolated (cubic, in
+    angle) at each quarter-turn crossing k, and crossing k differenced with k - 2
+    (kernels.four_point_rows)."""
     if len(t) < 8:
-        return none
-    k_lo = math.ceil(phi[1] / HALF_PI)
-    k_hi = math.floor(phi[-3] / HALF_PI)
-    if k_hi - k_lo < 2:
-        return none
-    ks = np.arange(k_lo, k_hi + 1)
-    target = ks * HALF_PI
-    j = np.searchsorted(phi, target, side="left")  # phi[j-1] < target <= phi[j]
-    j = np.minimum(np.maximum(j, 2), len(t) - 2)
-    idx = j[:, None] + np.arange(-2, 2)[None, :]
-    a_k = _lagrange4(phi[idx], a[idx], target)
-    t_k = np.interp(target, phi, t)
+        empty = np.zeros(0)
+        return FourPointResult(empty, empty.astype(np.int64), empty, empty, empty.astype(bool),
+                               empty.astype(np.int64), empty)  # fmt: skip
     if max_gap_s <= 0:
         max_gap_s = 3.0 * float(np.median(np.diff(t)))
-    ok_k = ~bad[idx].any(axis=1) & (t[idx[:, -1]] - t[idx[:, 0]] <= 3 * max_gap_s)
-    # Pair crossing k with k-2 (half a turn earlier).
-    ak, ak2 = a_k[2:], a_k[:-2]
-    kk = ks[2:]
-    sign = np.where(kk % 4 < 2, 1.0, -1.0)  # k%4: 0 -> +f1, 1 -> +f2, 2 -> -f1, 3 -> -f2
-    value = sign * (ak - ak2) / 2.0
-    return FourPointResult(
-        t=(t_k[2:] + t_k[:-2]) / 2.0,
-        component=(kk % 2).astype(np.int64),
-        value=value,
-        dc=(ak + ak2) / 2.0,
-        valid=ok_k[2:] & ok_k[:-2],
-        k=kk.astype(np.int64),
-        rate=math.pi / np.maximum(t_k[2:] - t_k[:-2], 1e-12),
-    )
+    kk, rows, valid = four_point_rows(np.asarray(t, np.float64), np.asarray(phi, np.float64),
+                                      np.asarray(a, np.float64), np.asarray(bad, np.bool_), max_gap_s)  # fmt: skip
+    return FourPointResult(t=rows[:, 0], component=kk % 2, value=rows[:, 1], dc=rows[:, 2], valid=valid, k=kk,
+                           rate=rows[:, 3])  # fmt: skip

@@ -1,14 +1,18 @@
-"""Compiled inner loops of the least-squares demodulation (numba).
+"""Compiled loops of the estimator (numba): everything it does per sample or per row.
 
 The window sums are the one place where the estimator touches every sample
 several times (each sample sits in ~40 overlapping windows, under up to five
-powers of time): as numpy passes they cost ~80 array passes per sample and
-most of the host's time. Here they are one compiled pass per sample plus a
-few additions per window, with the same fixed-block structure as before so
-that a row does not depend on how the stream was cut (demod.least_squares).
+powers of time): here one compiled pass per sample plus a few additions per
+window, from blocks fixed in the stream so that a row does not depend on how the
+stream was cut (demod.least_squares). The rest (the fit of each window, the
+four-point crossings, the turn of each disc's terms onto its sensitive axis, the
+fusion of the discs, the gyro-free rate, the noise blocks' fit) works row by row
+on small arrays, where numpy's cost per call, not per element, was what the
+estimator spent its time on.
 
 `numba` compiles these on first use and caches the machine code next to this
-file (`cache=True`), so only the first run on a machine pays the compile.
+file (`cache=True`), so only the first run on a machine pays the compile;
+`warm_up` reaches every kernel before a live link delivers data.
 """
 
 from __future__ import annotations
@@ -21,49 +25,119 @@ N_BASE = 11  # cc, cs, ss, c, s, 1, ac, as, a, aa, bad (demod._BASE)
 N_HH = 6  # the first six enter H^T H (powers up to top), the next three H^T a (up to top / 2)
 
 
+MAX_TOP = 4  # the highest power of time any model's H^T H needs (demod.MODELS)
+
+
 @njit(cache=True, nogil=True)
-def _accumulate(u, c, s, a, bad, lo, hi, top, acc):
-    """acc[X, j] += sum over samples lo..hi-1 of u^j X, in sample order."""
-    half = top // 2
+def _accumulate(u, c, s, a, bad, lo, hi, acc):
+    """acc[X, j] += sum over samples lo..hi-1 of u^j X (j <= MAX_TOP; j <= MAX_TOP / 2 for
+    ac, as, a), in sample order. The 41 sums are scalars the compiler keeps in registers:
+    twice as fast as accumulating into the array, and the same arithmetic."""
+    c0 = c1 = c2 = c3 = c4 = 0.0
+    d0 = d1 = d2 = d3 = d4 = 0.0
+    e0 = e1 = e2 = e3 = e4 = 0.0
+    f0 = f1 = f2 = f3 = f4 = 0.0
+    g0 = g1 = g2 = g3 = g4 = 0.0
+    h0 = h1 = h2 = h3 = h4 = 0.0
+    i0 = i1 = i2 = 0.0
+    j0 = j1 = j2 = 0.0
+    k0 = k1 = k2 = 0.0
+    aa = nb = 0.0
     for i in range(lo, hi):
-        ci, si, ai = c[i], s[i], a[i]
+        ci, si, ai, u1 = c[i], s[i], a[i], u[i]
+        u2 = u1 * u1
+        u3 = u2 * u1
+        u4 = u3 * u1
         b0, b1, b2 = ci * ci, ci * si, si * si
+        c0 += b0
+        c1 += b0 * u1
+        c2 += b0 * u2
+        c3 += b0 * u3
+        c4 += b0 * u4
+        d0 += b1
+        d1 += b1 * u1
+        d2 += b1 * u2
+        d3 += b1 * u3
+        d4 += b1 * u4
+        e0 += b2
+        e1 += b2 * u1
+        e2 += b2 * u2
+        e3 += b2 * u3
+        e4 += b2 * u4
+        f0 += ci
+        f1 += ci * u1
+        f2 += ci * u2
+        f3 += ci * u3
+        f4 += ci * u4
+        g0 += si
+        g1 += si * u1
+        g2 += si * u2
+        g3 += si * u3
+        g4 += si * u4
+        h0 += 1.0
+        h1 += u1
+        h2 += u2
+        h3 += u3
+        h4 += u4
         b6, b7 = ai * ci, ai * si
-        p = 1.0
-        for j in range(top + 1):
-            acc[0, j] += b0 * p
-            acc[1, j] += b1 * p
-            acc[2, j] += b2 * p
-            acc[3, j] += ci * p
-            acc[4, j] += si * p
-            acc[5, j] += p
-            if j <= half:
-                acc[6, j] += b6 * p
-                acc[7, j] += b7 * p
-                acc[8, j] += ai * p
-            p *= u[i]
-        acc[9, 0] += ai * ai
-        acc[10, 0] += bad[i]
+        i0 += b6
+        i1 += b6 * u1
+        i2 += b6 * u2
+        j0 += b7
+        j1 += b7 * u1
+        j2 += b7 * u2
+        k0 += ai
+        k1 += ai * u1
+        k2 += ai * u2
+        aa += ai * ai
+        nb += bad[i]
+    for j, v in enumerate((c0, c1, c2, c3, c4)):
+        acc[0, j] += v
+    for j, v in enumerate((d0, d1, d2, d3, d4)):
+        acc[1, j] += v
+    for j, v in enumerate((e0, e1, e2, e3, e4)):
+        acc[2, j] += v
+    for j, v in enumerate((f0, f1, f2, f3, f4)):
+        acc[3, j] += v
+    for j, v in enumerate((g0, g1, g2, g3, g4)):
+        acc[4, j] += v
+    for j, v in enumerate((h0, h1, h2, h3, h4)):
+        acc[5, j] += v
+    for j, v in enumerate((i0, i1, i2)):
+        acc[6, j] += v
+    for j, v in enumerate((j0, j1, j2)):
+        acc[7, j] += v
+    for j, v in enumerate((k0, k1, k2)):
+        acc[8, j] += v
+    acc[9, 0] += aa
+    acc[10, 0] += nb
 
 
 @njit(cache=True, nogil=True)
 def window_sums(t, cos_phi, sin_phi, a, bad, i0, i1, anchor, origin, top):
     """Per window r, the sums over samples [i0[r], i1[r]) of u^j X, u = t - anchor[r],
-    for the base columns X of demod._BASE: (windows, N_BASE, top + 1), entries a
-    column does not need left zero. Rows come grouped by anchor (equal anchors
-    adjacent); cos_phi, sin_phi: of the phase. Sample j sits at stream position
-    origin + j (origin < 0: not known, each window summed on its own); a window's sum is its
-    head up to the first block edge, the sums of the whole BLOCK-sample blocks
-    inside it (each block summed once per anchor group) and its tail: each piece a
-    function of the window's samples and of where the fixed edges fall only."""
+    for the base columns X of demod._BASE: (windows, N_BASE, top + 1) (powers a column
+    never needs hold zero or a sum no layout reads). Rows come grouped by anchor (equal
+    anchors adjacent); cos_phi, sin_phi: of the phase; t increasing.
+
+    Sample j sits at stream position origin + j (origin < 0: not known, each window
+    summed on its own). A window's sum is its head up to the first block edge, the
+    whole BLOCK-sample blocks inside it and its tail. The blocks' sums are running
+    sums over the anchor group's blocks, taken outward from a reference block: the
+    first whole block after the group's anchor time, so that a difference of two is
+    the same whichever rows a call computes, as long as the samples reach back past the
+    anchor (demod.least_squares: `t` from before the first row's anchor). Every piece is
+    a function of the samples and of where the fixed edges fall only."""
     k = len(i0)
     out = np.zeros((k, N_BASE, top + 1))
+    w = MAX_TOP + 1
     g = 0
     while g < k:
         e = g
         while e < k and anchor[e] == anchor[g]:
             e += 1
-        s0, s1 = i0[g], i1[g]
+        p_ref = np.searchsorted(t, anchor[g])  # the first sample at or after the anchor time
+        s0, s1 = min(i0[g], p_ref), max(i1[g], p_ref)
         for r in range(g, e):
             s0 = min(s0, i0[r])
             s1 = max(s1, i1[r])
@@ -76,13 +150,20 @@ def window_sums(t, cos_phi, sin_phi, a, bad, i0, i1, anchor, origin, top):
             bv = bad[s0:s1]
             edge0 = (-(origin + s0)) % BLOCK  # first block edge, relative to s0
             nb = max((n - edge0) // BLOCK, 0) if origin >= 0 else 0  # origin < 0: every window summed directly
-            blocks = np.zeros((nb, N_BASE, top + 1))
-            for b in range(nb):
-                lo = edge0 + b * BLOCK
-                _accumulate(u, c, s, av, bv, lo, lo + BLOCK, top, blocks[b])
-            head = np.zeros((N_BASE, top + 1))
-            mid = np.zeros((N_BASE, top + 1))
-            tail = np.zeros((N_BASE, top + 1))
+            # cum[j]: sum of blocks jr .. j-1 (j > jr) or minus blocks j .. jr-1 (j < jr).
+            jr = min(max(-((edge0 - (p_ref - s0)) // BLOCK), 0), nb)
+            cum = np.zeros((nb + 1, N_BASE, w))
+            blk = np.zeros((N_BASE, w))
+            for b in range(jr, nb):
+                blk[:] = 0.0
+                _accumulate(u, c, s, av, bv, edge0 + b * BLOCK, edge0 + (b + 1) * BLOCK, blk)
+                cum[b + 1] = cum[b] + blk
+            for b in range(jr - 1, -1, -1):
+                blk[:] = 0.0
+                _accumulate(u, c, s, av, bv, edge0 + b * BLOCK, edge0 + (b + 1) * BLOCK, blk)
+                cum[b] = cum[b + 1] - blk
+            head = np.zeros((N_BASE, w))
+            tail = np.zeros((N_BASE, w))
             for r in range(g, e):
                 lo, hi = i0[r] - s0, i1[r] - s0
                 if hi <= lo:
@@ -91,16 +172,15 @@ def window_sums(t, cos_phi, sin_phi, a, bad, i0, i1, anchor, origin, top):
                 jb = min((hi - edge0) // BLOCK, nb) if hi >= edge0 else 0  # one past the last inside
                 head[:] = 0.0
                 if jb > ja:
-                    mid[:] = 0.0
                     tail[:] = 0.0
-                    _accumulate(u, c, s, av, bv, lo, edge0 + ja * BLOCK, top, head)
-                    for b in range(ja, jb):
-                        mid += blocks[b]
-                    _accumulate(u, c, s, av, bv, edge0 + jb * BLOCK, hi, top, tail)
-                    out[r] = head + mid + tail
+                    _accumulate(u, c, s, av, bv, lo, edge0 + ja * BLOCK, head)
+                    _accumulate(u, c, s, av, bv, edge0 + jb * BLOCK, hi, tail)
+                    for x in range(N_BASE):
+                        for j in range(top + 1):
+                            out[r, x, j] = head[x, j] + (cum[jb, x, j] - cum[ja, x, j]) + tail[x, j]
                 else:
-                    _accumulate(u, c, s, av, bv, lo, hi, top, head)
-                    out[r] = head
+                    _accumulate(u, c, s, av, bv, lo, hi, head)
+                    out[r] = head[:, : top + 1]
         g = e
     return out
 
@@ -127,7 +207,8 @@ def solve_windows(w, d, ok, m_x, m_q, r_x, r_q, binom):
     m = np.zeros((p, p))
     r = np.zeros(p)
     sc = np.zeros(p)
-    linv = np.zeros((p, p))
+    linv = np.zeros((p, 3))
+    y = np.zeros(p)
     for row in range(k):
         if not ok[row]:
             continue
@@ -173,33 +254,359 @@ def solve_windows(w, d, ok, m_x, m_q, r_x, r_q, binom):
         if not good:
             ok_out[row] = False
             continue
-        # L^-1 by forward substitution; (H^T H)^-1 = S L^-T L^-1 S.
-        for c in range(p):
-            for i in range(p):
-                if i < c:
-                    linv[i, c] = 0.0
-                    continue
-                s = 1.0 if i == c else 0.0
-                for j in range(c, i):
-                    s -= m[i, j] * linv[j, c]
-                linv[i, c] = s / m[i, i]
+        # x = S z with L L^T z = S r: one forward and one back substitution.
+        for i in range(p):
+            acc = sc[i] * r[i]
+            for c in range(i):
+                acc -= m[i, c] * y[c]
+            y[i] = acc / m[i, i]
+        for i in range(p - 1, -1, -1):
+            acc = y[i]
+            for c in range(i + 1, p):
+                acc -= m[c, i] * y[c]
+            y[i] = acc / m[i, i]
         xr = 0.0
         for i in range(p):
-            acc = 0.0
-            for j in range(p):
-                g = 0.0
-                for c in range(max(i, j), p):
-                    g += linv[c, i] * linv[c, j]
-                acc += g * sc[j] * r[j]
-            x_out[row, i] = sc[i] * acc
+            x_out[row, i] = sc[i] * y[i]
             xr += x_out[row, i] * r[i]
         xr_out[row] = xr
+        # (H^T H)^-1 = S L^-T L^-1 S: its entries among the first three coefficients need
+        # only the first three columns of L^-1 (forward substitution of unit vectors).
+        for col in range(3):
+            for i in range(p):
+                if i < col:
+                    linv[i, col] = 0.0
+                    continue
+                acc = 1.0 if i == col else 0.0
+                for c in range(col, i):
+                    acc -= m[i, c] * linv[c, col]
+                linv[i, col] = acc / m[i, i]
         for slot, (i, j) in enumerate(((0, 0), (1, 1), (2, 2), (0, 1))):
             g = 0.0
             for c in range(max(i, j), p):
                 g += linv[c, i] * linv[c, j]
             inv_out[row, slot] = sc[i] * sc[j] * g
     return x_out, inv_out, xr_out, ok_out
+
+
+@njit(cache=True, nogil=True)
+def window_bounds(t, phi, t_c, half, max_gap):
+    """The samples [i0, i1) of the window of phase phi(t_c) +- half per centre t_c, and
+    whether it can be fitted: inside the samples, and no step longer than max_gap into
+    any sample of it or across its edges (a window whose edge falls in a gap is
+    missing part of its turn)."""
+    n, k = len(t), len(t_c)
+    steps = np.zeros(n, np.int64)  # steps[j]: long steps into samples 1 .. j (integers: exact)
+    for j in range(1, n):
+        steps[j] = steps[j - 1] + (1 if t[j] - t[j - 1] > max_gap else 0)
+    phi_c = np.interp(t_c, t, phi)
+    i0 = np.searchsorted(phi, phi_c - half)
+    i1 = np.searchsorted(phi, phi_c + half)
+    ok = np.zeros(k, np.bool_)
+    for r in range(k):
+        i1[r] = max(i1[r], i0[r])
+        inside = t_c[r] >= t[0] and t_c[r] <= t[n - 1] and phi_c[r] - half >= phi[0] and phi_c[r] + half <= phi[n - 1]
+        ngap = steps[min(i1[r], n - 1)] - steps[max(i0[r], 1) - 1]
+        ok[r] = inside and ngap == 0
+    return i0, i1, ok
+
+
+# Columns of ls_rows' result (demod.LsResult's fields in this order).
+LS_COLS = ("f1", "f2", "dc", "var_f1", "var_f2", "var_dc", "sigma", "rate", "h_f1", "h_f2", "cov_f12")
+
+
+@njit(cache=True, nogil=True)
+def ls_rows(w, d, ok, i0, i1, phi, t_rate, p, m_x, m_q, r_x, r_q, binom):
+    """Each window's fit (solve_windows) and what follows from it, as LS_COLS columns
+    (NaN where the window is not valid): the residual variance sigma^2 from sum a^2
+    minus x . H^T a, the coefficient variances sigma^2 (H^T H)^-1, the disc rate over
+    the window against t_rate. Valid: ok, p + 1 samples or more, none flagged."""
+    k = w.shape[0]
+    n = len(phi)
+    good = ok.copy()
+    for r in range(k):
+        cnt = i1[r] - i0[r]
+        if cnt < p + 1 or w[r, 10, 0] != 0.0:  # too few samples, or a flagged one (base column "bad")
+            good[r] = False
+    x, inv, xr, good = solve_windows(w, d, good, m_x, m_q, r_x, r_q, binom)
+    out = np.full((k, len(LS_COLS)), np.nan)
+    for r in range(k):
+        if not good[r]:
+            continue
+        rss = max(w[r, 9, 0] - xr[r], 0.0)  # base column "aa"
+        s2 = rss / max(i1[r] - i0[r] - p, 1)
+        il = min(max(i1[r] - 1, 0), n - 1)
+        jf = min(i0[r], n - 1)
+        out[r, 0], out[r, 1], out[r, 2] = x[r, 0], x[r, 1], x[r, 2]
+        out[r, 3], out[r, 4], out[r, 5] = s2 * inv[r, 0], s2 * inv[r, 1], s2 * inv[r, 2]
+        out[r, 6] = np.sqrt(s2)
+        out[r, 7] = (phi[il] - phi[jf]) / max(t_rate[il] - t_rate[jf], 1e-12)
+        out[r, 8], out[r, 9], out[r, 10] = inv[r, 0], inv[r, 1], s2 * inv[r, 3]
+    return out, good
+
+
+@njit(cache=True, nogil=True)
+def four_point_rows(t, phi, a, bad, max_gap):
+    """The paper's four-point estimates (demod.four_point): the signal interpolated
+    (cubic Lagrange in angle, through the 2 samples either side) at every quarter-turn
+    crossing k, and crossing k paired with k - 2. Returns crossing indices k (from the
+    third) and per estimate (t, value, dc, rate) in an (m, 4) array and valid."""
+    n = len(t)
+    half_pi = 0.5 * np.pi
+    k_lo = np.int64(np.ceil(phi[1] / half_pi))
+    k_hi = np.int64(np.floor(phi[n - 3] / half_pi))
+    m = k_hi - k_lo + 1
+    if m < 3:
+        return np.zeros(0, np.int64), np.zeros((0, 4)), np.zeros(0, np.bool_)
+    a_k = np.empty(m)
+    t_k = np.interp((k_lo + np.arange(m)) * half_pi, phi, t)  # t at each crossing: linear in phase
+    ok_k = np.empty(m, np.bool_)
+    for q in range(m):
+        target = (k_lo + q) * half_pi
+        j = np.searchsorted(phi, target)  # phi[j-1] < target <= phi[j]
+        j = min(max(j, 2), n - 2)
+        acc = 0.0
+        for jj in range(4):
+            prod = 1.0
+            xj = phi[j - 2 + jj]
+            for mm in range(4):
+                if mm != jj:
+                    xm = phi[j - 2 + mm]
+                    prod *= (target - xm) / (xj - xm)
+            acc += prod * a[j - 2 + jj]
+        a_k[q] = acc
+        flagged = bad[j - 2] or bad[j - 1] or bad[j] or bad[j + 1]
+        ok_k[q] = (not flagged) and (t[j + 1] - t[j - 2] <= 3 * max_gap)
+    ks = np.empty(m - 2, np.int64)
+    out = np.empty((m - 2, 4))
+    valid = np.empty(m - 2, np.bool_)
+    for q in range(2, m):
+        kk = k_lo + q
+        sign = 1.0 if kk % 4 < 2 else -1.0  # k%4: 0 -> +f1, 1 -> +f2, 2 -> -f1, 3 -> -f2
+        ks[q - 2] = kk
+        out[q - 2, 0] = (t_k[q] + t_k[q - 2]) / 2.0
+        out[q - 2, 1] = sign * (a_k[q] - a_k[q - 2]) / 2.0
+        out[q - 2, 2] = (a_k[q] + a_k[q - 2]) / 2.0
+        out[q - 2, 3] = np.pi / max(t_k[q] - t_k[q - 2], 1e-12)
+        valid[q - 2] = ok_k[q] and ok_k[q - 2]
+    return ks, out, valid
+
+
+@njit(cache=True, nogil=True)
+def grid_interp(t_out, t, v, nearest):
+    """Values v at times t (increasing) onto t_out: linear (np.interp) or the nearest of
+    the two around it; NaN outside [t[0], t[-1]] or with fewer than two values."""
+    k, m = len(t_out), len(t)
+    out = np.full(k, np.nan)
+    if m < 2:
+        return out
+    if nearest:
+        for r in range(k):
+            j = min(max(np.searchsorted(t, t_out[r]), 1), m - 1)
+            out[r] = v[j - 1] if t_out[r] - t[j - 1] <= t[j] - t_out[r] else v[j]
+    else:
+        out[:] = np.interp(t_out, t, v)
+    for r in range(k):
+        if t_out[r] < t[0] or t_out[r] > t[m - 1]:
+            out[r] = np.nan
+    return out
+
+
+# Columns of disc_rows' result (online._disc_terms).
+DISC_COLS = ("f1", "f2", "var1", "var2", "cov12", "f4_1", "f4_2", "f4n_1", "f4n_2", "dc", "ok")
+
+
+@njit(cache=True, nogil=True)
+def disc_rows(t_out, ls, valid, fp_t, fp_comp, fp_value, fp_valid, mount, lag, tilt, stall_rate, a_ref, nearest):
+    """One disc's terms per output row (DISC_COLS) from its least-squares rows `ls`
+    (LS_COLS) and its four-point estimates (times already moved by the filter delay):
+    the coefficients turned from the encoder angle to the sensitive axis (by
+    mount + rate * lag) and divided by cos(tilt), their covariance R C R^T likewise,
+    the four-point components put on the grid (linear or nearest, and nearest) and
+    turned the same way. f, var and dc are NaN where the row is not ok (valid and the
+    disc turning at stall_rate or more)."""
+    k = len(t_out)
+    out = np.full((k, len(DISC_COLS)), np.nan)
+    p4 = np.full((k, 4), np.nan)  # f4 c0, c1 (as asked), then nearest c0, c1
+    for c in range(2):
+        sel = (fp_comp == c) & fp_valid
+        tc, vc = fp_t[sel], fp_value[sel]
+        p4[:, c] = grid_interp(t_out, tc, vc, nearest)
+        p4[:, 2 + c] = grid_interp(t_out, tc, vc, True)
+    ct = np.cos(tilt)
+    ct2 = ct * ct
+    for r in range(k):
+        rate = ls[r, 7]
+        ok = valid[r] and rate >= stall_rate
+        delta = mount + rate * lag
+        cd, sd = np.cos(delta), np.sin(delta)
+        if ok:
+            a, b = ls[r, 0], ls[r, 1]
+            out[r, 0] = (a * cd - b * sd) / ct
+            out[r, 1] = (a * sd + b * cd) / ct
+            out[r, 9] = ls[r, 2] + a_ref
+        v1, v2, c12 = ls[r, 3], ls[r, 4], ls[r, 10]
+        out[r, 2] = (cd * cd * v1 - 2 * cd * sd * c12 + sd * sd * v2) / ct2
+        out[r, 3] = (sd * sd * v1 + 2 * cd * sd * c12 + cd * cd * v2) / ct2
+        out[r, 4] = (cd * sd * (v1 - v2) + (cd * cd - sd * sd) * c12) / ct2
+        for j in range(2):
+            a, b = p4[r, 2 * j], p4[r, 2 * j + 1]
+            out[r, 5 + 2 * j] = (a * cd - b * sd) / ct
+            out[r, 6 + 2 * j] = (a * sd + b * cd) / ct
+        out[r, 10] = 1.0 if ok else 0.0
+    return out
+
+
+@njit(cache=True, nogil=True)
+def fit_residual(c, s, y, m_x, m_q, r_x, r_q, binom):
+    """Residual of the least-squares fit of y over all its samples by [cos, sin, 1] x
+    [1, u, u^2], u from -1/2 to 1/2 by sample index, the columns in the order of
+    demod.MODELS["quadratic"] (its layout m_x .. binom); None if the normal equations
+    are singular (noise.block_stats)."""
+    n = len(y)
+    u = (np.arange(n) - 0.5 * (n - 1)) / n
+    acc = np.zeros((1, N_BASE, MAX_TOP + 1))
+    _accumulate(u, c, s, y, np.zeros(n), 0, n, acc[0])
+    top1 = binom.shape[0]
+    x, _, _, ok = solve_windows(acc[:, :, :top1], np.zeros(1), np.ones(1, np.bool_), m_x, m_q, r_x, r_q, binom)
+    if not ok[0]:
+        return None
+    x0, x1, x2, x3, x4, x5, x6, x7, x8 = x[0, 0], x[0, 1], x[0, 2], x[0, 3], x[0, 4], x[0, 5], x[0, 6], x[0, 7], x[0, 8]
+    r = np.empty(n)
+    for i in range(n):
+        ui, ci, si = u[i], c[i], s[i]
+        # (c, 0) (s, 0) (1, 0) (1, 1) (c, 1) (s, 1) (1, 2) (c, 2) (s, 2)
+        r[i] = y[i] - (x0 * ci + x1 * si + x2 + ui * (x3 + x4 * ci + x5 * si) + ui * ui * (x6 + x7 * ci + x8 * si))
+    return r
+
+
+@njit(cache=True, nogil=True)
+def band_power(spec, norm, df, f_hi, f0, edge):
+    """Sum of |spec|^2 / norm over the bins j df in (edge df, f_hi], leaving out the bins
+    within edge df of f0 and of 2 f0, and how many bins that is (noise.block_stats);
+    spec None-like (empty): only the count."""
+    total = 0.0
+    count = 0
+    nb = len(spec)
+    for j in range(nb if nb else np.int64(f_hi / df) + 2):
+        f = j * df
+        if not (f > edge * df and f <= f_hi):
+            continue
+        if abs(f - f0) <= edge * df or abs(f - 2.0 * f0) <= edge * df:
+            continue
+        count += 1
+        if nb:
+            total += (spec[j].real ** 2 + spec[j].imag ** 2) / norm
+    return total, count
+
+
+# The disc components that see each body axis, in disc order: SEEN_BY[b] = ((disc, slot), ...)
+# (online.IN_PLANE: the disc about Z sees (X, Y), about X (Y, Z), about Y (Z, X)).
+SEEN_BY = np.array([[[1, 1], [2, 0]], [[0, 0], [2, 1]], [[0, 1], [1, 0]]], np.int64)
+
+
+@njit(cache=True, nogil=True)
+def _mean_of_finite(x, r, b, have, seen_by):
+    """Mean of the finite x[r, disc, slot] over the components that see body axis b."""
+    acc = 0.0
+    cnt = 0
+    for i in range(2):
+        disc, slot = seen_by[b, i, 0], seen_by[b, i, 1]
+        if have[disc]:
+            v = x[r, disc, slot]
+            if np.isfinite(v):
+                acc += v
+                cnt += 1
+    return acc / cnt if cnt else np.nan
+
+
+@njit(cache=True, nogil=True)
+def equal_means(f, var, f4n, have, seen_by):
+    """Per row and body axis, from the discs present (`have`): the equal-weight mean of
+    the least-squares values, its noise sqrt(mean var / 2), and the mean of the nearest
+    four-point values (each (k, 3, 2): per disc, per in-plane slot)."""
+    k = f.shape[0]
+    f_eq = np.empty((k, 3))
+    sd_eq = np.empty((k, 3))
+    f4n_out = np.empty((k, 3))
+    for r in range(k):
+        for b in range(3):
+            f_eq[r, b] = _mean_of_finite(f, r, b, have, seen_by)
+            sd_eq[r, b] = np.sqrt(_mean_of_finite(var, r, b, have, seen_by) / 2)
+            f4n_out[r, b] = _mean_of_finite(f4n, r, b, have, seen_by)
+    return f_eq, sd_eq, f4n_out
+
+
+@njit(cache=True, nogil=True)
+def fuse(f, var, f4, cov, have, seen_by):
+    """Inverse-variance fusion per row and body axis of the disc components that see it
+    (non-finite ones left out), its 1-sigma, the four-point mean, and the fused
+    covariances xy, yz, zx: one disc's pair (f1, f2) feeds two body axes, so
+    cov(f_b1, f_b2) = w1 w2 cov12 of that disc (w: the pair's fusion weights)."""
+    k = f.shape[0]
+    fo = np.full((k, 3), np.nan)
+    so = np.full((k, 3), np.nan)
+    f4o = np.full((k, 3), np.nan)
+    co = np.full((k, 3), np.nan)
+    wt = np.zeros((3, 2))  # weight of each disc component in its body axis, this row
+    for r in range(k):
+        for b in range(3):
+            tot = 0.0
+            acc = 0.0
+            any_disc = False
+            for i in range(2):
+                disc, slot = seen_by[b, i, 0], seen_by[b, i, 1]
+                if not have[disc]:
+                    continue
+                any_disc = True
+                v, w = f[r, disc, slot], 1.0 / var[r, disc, slot]
+                if not (np.isfinite(v) and np.isfinite(w)):
+                    w = 0.0
+                wt[disc, slot] = w
+                tot += w
+                if w != 0.0:
+                    acc += v * w
+            if not any_disc:
+                continue
+            fo[r, b] = acc / tot if tot != 0.0 else np.nan
+            so[r, b] = np.sqrt(1.0 / tot) if tot != 0.0 else np.inf
+            for i in range(2):
+                disc, slot = seen_by[b, i, 0], seen_by[b, i, 1]
+                if have[disc]:
+                    wt[disc, slot] = wt[disc, slot] / tot if tot != 0.0 else np.nan
+            f4o[r, b] = _mean_of_finite(f4, r, b, have, seen_by)
+        for j in range(3):  # pairs xy, yz, zx: seen together by the discs about z, x, y
+            disc = (j + 2) % 3
+            if have[disc]:
+                co[r, j] = wt[disc, 0] * wt[disc, 1] * cov[r, disc]
+    return fo, so, f4o, co
+
+
+@njit(cache=True, nogil=True)
+def gyro_free_rates(dc, rate, f, bias, k_eff, tilt_sin, have, passes):
+    """The body rate about each disc's axis from its DC term (online._rates):
+    W = sqrt((b - dc') / k) - w_disc, dc' = dc + k (W1^2 + W2^2) / 2 - sin(tilt) f_axis,
+    W1, W2 the other two axes' rates from the pass before (0 in the first pass)."""
+    k = dc.shape[0]
+    w = np.full((k, 3), np.nan)
+    for _ in range(passes):
+        w_new = np.full((k, 3), np.nan)
+        for axis in range(3):
+            if not have[axis]:
+                continue
+            e1, e2 = (axis + 1) % 3, (axis + 2) % 3  # the in-plane axes (online.IN_PLANE)
+            for r in range(k):
+                w1 = w[r, e1] if np.isfinite(w[r, e1]) else 0.0
+                w2 = w[r, e2] if np.isfinite(w[r, e2]) else 0.0
+                corrected = dc[r, axis] + k_eff[axis] * 0.5 * (w1 * w1 + w2 * w2)
+                if tilt_sin[axis] != 0.0:
+                    corrected = corrected - tilt_sin[axis] * f[r, axis]
+                x = bias[r, axis] - corrected
+                if x < 0.0:  # (NaN stays NaN)
+                    x = 0.0
+                w_new[r, axis] = np.sqrt(x / k_eff[axis]) - rate[r, axis]
+        w = w_new
+    return w
 
 
 @njit(cache=True, nogil=True)
@@ -254,7 +661,16 @@ def unwrap_turns(angle, t, prev_angle, prev_t, prev_turns, has_prev, rate_hint):
             continue
         a0, t0 = (prev_angle, prev_t) if i == 0 else (angle[i - 1], t[i - 1])
         raw = angle[i] - a0
-        d = (raw + np.pi) % two_pi - np.pi  # nearest branch, (-pi, pi]
+        # The nearest branch, [-pi, pi): (raw + pi) % 2 pi - pi, without the slow float
+        # modulo for the steps angles in [0, 2 pi) can make.
+        if -np.pi <= raw < np.pi:
+            d = raw
+        elif np.pi <= raw < 3.0 * np.pi:
+            d = raw - two_pi
+        elif -3.0 * np.pi <= raw < -np.pi:
+            d = raw + two_pi
+        else:
+            d = (raw + np.pi) % two_pi - np.pi
         if rate_hint == rate_hint:  # a hint: across a long gap the turns come from it
             expect = rate_hint * (t[i] - t0)
             if abs(expect) > 0.5 * np.pi:
@@ -286,18 +702,28 @@ _warm = False
 
 
 def warm_up() -> None:
-    """Compile (or load from the cache) before the first real data arrives."""
+    """Compile (or load from the cache) before the first real data arrives: the estimator
+    run once over a few seconds of made-up samples of three discs at rest, so every kernel
+    is reached along the path real data takes, with the argument types it has there."""
     global _warm
     if _warm:
         return
     _warm = True
-    t = np.arange(80) * 1e-3
-    phi = t * 100.0
-    i0, i1 = np.array([0, 5], np.int64), np.array([70, 80], np.int64)
-    w = window_sums(t, np.cos(phi), np.sin(phi), np.zeros(80), np.zeros(80), i0, i1, np.zeros(2), 0, 4)
-    ix = np.zeros((3, 3), np.int64)
-    solve_windows(w, np.zeros(2), np.ones(2, np.bool_), ix, ix, ix[0], ix[0], np.ones((5, 5)))
-    one = np.array([1.0, 0.0, 0.0, 0.0])
-    attitude_steps(one, one, 0, np.tile(one, (3, 1)), 64)
-    unwrap_turns(phi, t, 0.0, 0.0, 0, True, 100.0)
-    table_cos_sin(phi % (2 * np.pi), 1.0, np.zeros(8), np.zeros(8))
+    from ..nodes import NodeSamples
+    from ..protocol.messages import ANGLE_COUNTS, DeviceInfo
+    from .online import OnlineEstimator
+
+    est = OnlineEstimator()
+    odr, rate, n = 4000.0, 100.0, 12000
+    rng = np.random.default_rng(0)
+    t = np.arange(n) / odr
+    for part in (slice(0, n // 2), slice(n // 2, n)):
+        for axis in range(3):
+            info = DeviceInfo(node=axis + 1, disc_axis=axis, odr_hz=odr, radius_m=0.01)
+            counts = np.floor((rate * t + axis) / (2 * np.pi) * ANGLE_COUNTS) % ANGLE_COUNTS
+            angle = counts * (2 * np.pi / ANGLE_COUNTS)
+            accel = 9.8 * np.cos(angle) + 1e-3 * rng.standard_normal(n)
+            ns = NodeSamples(axis + 1, t[part], t[part], np.arange(n)[part], angle[part], accel[part],
+                             np.zeros(n, np.bool_)[part], 0)  # fmt: skip
+            est.add(ns, info)
+        est.update(1)

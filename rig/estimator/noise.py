@@ -51,6 +51,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .kernels import band_power, fit_residual
+
 POOL = 16  # still periods pooled
 MIN_BINS = 8  # per block, else it is not used
 EDGE_BINS = 3  # left out around 0, f0 and 2 f0
@@ -79,10 +81,21 @@ class _Disc:
 
 
 @functools.cache
-def _hann(n: int) -> np.ndarray:
+def _fit_layout():
+    """The block fit: [cos, sin, 1] x [1, u, u^2], the least-squares 'quadratic' model
+    (kernels.fit_residual evaluates it in that model's column order)."""
+    from .demod import MODELS, _layout
+
+    order = (("c", 0), ("s", 0), ("1", 0), ("1", 1), ("c", 1), ("s", 1), ("1", 2), ("c", 2), ("s", 2))
+    assert MODELS["quadratic"] == order and len(order) == N_COLS
+    return _layout("quadratic")
+
+
+@functools.cache
+def _hann(n: int) -> tuple[np.ndarray, float]:
     w = np.hanning(n)
     w.setflags(write=False)
-    return w
+    return w, float(w @ w)
 
 
 def kappa_of(blocks: list[_Block]) -> float:
@@ -96,8 +109,11 @@ def kappa_of(blocks: list[_Block]) -> float:
     return k if math.isfinite(k) and k > 0 else 1.0
 
 
-def block_stats(t: np.ndarray, phase: np.ndarray, a: np.ndarray) -> tuple[float, int, float] | None:
-    """(periodogram sum over the band, bins, residual sum of squares) of one block."""
+def block_stats(
+    t: np.ndarray, phase: np.ndarray, a: np.ndarray, trig: tuple[np.ndarray, np.ndarray] | None = None
+) -> tuple[float, int, float] | None:
+    """(periodogram sum over the band, bins, residual sum of squares) of one block
+    (`trig`: cos and sin of the phase, if the caller has them)."""
     n = len(t)
     span = float(t[-1] - t[0])
     if not span > 0:
@@ -105,30 +121,18 @@ def block_stats(t: np.ndarray, phase: np.ndarray, a: np.ndarray) -> tuple[float,
     fs = (n - 1) / span
     f0 = float(phase[-1] - phase[0]) / span / (2.0 * math.pi)
     df = fs / n
-    f = np.arange(n // 2 + 1) * df
-    band = (f > EDGE_BINS * df) & (f <= min(fs / 8.0, 16.0 * f0))
-    for h in (1.0, 2.0):
-        band &= np.abs(f - h * f0) > EDGE_BINS * df
-    nbins = int(band.sum())
+    f_hi = min(fs / 8.0, 16.0 * f0, (n // 2) * df)  # (the bins of a real FFT of n samples end at n/2)
+    _, nbins = band_power(np.zeros(0, np.complex128), 1.0, df, f_hi, f0, EDGE_BINS)
     if nbins < MIN_BINS:
         return None
-    u = (np.arange(n) - 0.5 * (n - 1)) / n
-    cols = np.empty((N_COLS, n))
-    np.cos(phase, out=cols[0])
-    np.sin(phase, out=cols[1])
-    cols[2] = 1.0
-    np.multiply(cols[0:3], u, out=cols[3:6])
-    np.multiply(cols[3:6], u, out=cols[6:9])
-    y = a - a[0]
-    try:
-        x = np.linalg.solve(cols @ cols.T, cols @ y)
-    except np.linalg.LinAlgError:
+    c, sn = (np.cos(phase), np.sin(phase)) if trig is None else trig
+    lay = _fit_layout()
+    r = fit_residual(c, sn, a - a[0], lay.m_x, lay.m_q, lay.r_x, lay.r_q, lay.binom)
+    if r is None:
         return None
-    r = y - x @ cols
-    w = _hann(n)
-    spec = np.fft.rfft(w * r)
-    p = (spec.real**2 + spec.imag**2) / float(w @ w)
-    return float(np.sum(p[band])), nbins, float(r @ r)
+    w, ww = _hann(n)
+    psum, nbins = band_power(np.fft.rfft(w * r), ww, df, f_hi, f0, EDGE_BINS)
+    return psum, nbins, float(r @ r)
 
 
 def _blocks(buf, size: int, first_pos: int, t_lo: float, t_hi: float, stall_rate: float) -> tuple[list[_Block], int]:
@@ -152,7 +156,7 @@ def _blocks(buf, size: int, first_pos: int, t_lo: float, t_hi: float, stall_rate
             continue
         if (pb[-1] - pb[0]) / max(tb[-1] - tb[0], 1e-12) < stall_rate:
             continue
-        got = block_stats(tb, pb, a[i : i + size])
+        got = block_stats(tb, pb, a[i : i + size], (s.cos[i : i + size], s.sin[i : i + size]))
         if got is not None:
             out.append(_Block(float(tb[0]), float(tb[-1]), got[0], got[1], got[2], size))
     return out, p

@@ -39,8 +39,8 @@ import numpy as np
 
 from ..nodes import NodeSamples
 from ..protocol.messages import DeviceInfo
-from .demod import TWO_PI, FourPointResult, _window_sums, cos_sin, four_point, least_squares, unwrap_turns
-from .kernels import attitude_steps
+from .demod import ANCHOR_S, TWO_PI, FourPointResult, _window_sums, cos_sin, four_point, least_squares, unwrap_turns
+from .kernels import DISC_COLS, LS_COLS, SEEN_BY, attitude_steps, disc_rows, equal_means, fuse, gyro_free_rates
 from .noise import NoiseCorrelation
 
 # Body axis -> the (disc axis, component) pairs that see it. Disc about Z sees
@@ -428,9 +428,11 @@ class OnlineEstimator:
 
     def _disc_terms(self, buf: _DiscBuffer, t_out: np.ndarray) -> dict:
         margin = 2.5 * self._need_rad(buf) / max(buf.rate, self.stall_rate) + 0.01
-        i0, i1 = np.searchsorted(buf.t, [t_out[0] - margin, t_out[-1] + margin])
+        # From a sample before the first row's window anchor on (kernels.window_sums).
+        anchor0 = math.floor((t_out[0] + buf.info.filter_delay_s) / ANCHOR_S) * ANCHOR_S
+        i0, i1 = np.searchsorted(buf.t, [min(t_out[0] - margin, anchor0), t_out[-1] + margin])
+        i0 = max(int(i0) - 1, 0)
         t, ph, a, bad = buf.t[i0:i1], buf.phase[i0:i1], buf.a[i0:i1] - buf.a_ref, buf.bad[i0:i1]
-        k = len(t_out)
         info = buf.info
         # The disc rate against the node's own clock: the host-time map's slewing (up to
         # MAX_SLEW) and steps would otherwise enter it, and through it the gyro-free rate.
@@ -438,49 +440,41 @@ class OnlineEstimator:
                            t_shift=info.filter_delay_s, origin=buf.samples.origin + int(i0),
                            t_rate=buf.samples.t_dev[i0:i1],
                            trig=(buf.samples.cos[i0:i1], buf.samples.sin[i0:i1]))  # fmt: skip
-        ok = ls.valid & (ls.rate >= self.stall_rate)
-        delta = buf.angle_offset(ls.rate)
-        cd, sd = np.cos(delta), np.sin(delta)
-        ct = math.cos(info.tilt_rad)
-        f1, f2 = _rotate(ls.f1, ls.f2, cd, sd)
-        f1, f2 = f1 / ct, f2 / ct
-        # Covariance of the rotated pair: R C R^T with C = [[v1, c12], [c12, v2]].
-        v1, v2, c12 = ls.var_f1, ls.var_f2, ls.cov_f12
-        r11 = (cd * cd * v1 - 2 * cd * sd * c12 + sd * sd * v2) / ct**2
-        r22 = (sd * sd * v1 + 2 * cd * sd * c12 + cd * cd * v2) / ct**2
-        r12 = (cd * sd * (v1 - v2) + (cd * cd - sd * sd) * c12) / ct**2
         fp = four_point(t, ph, a, bad, max_gap_s=buf.max_gap_s) if len(t) >= 8 else None
-        p4 = [np.full(k, np.nan), np.full(k, np.nan)]
-        p4n = [np.full(k, np.nan), np.full(k, np.nan)]
-        if fp is not None:
-            for c in (0, 1):
-                sel = (fp.component == c) & fp.valid
-                p4[c] = _interp(t_out, fp.t[sel] - info.filter_delay_s, fp.value[sel], self.fp_interp)
-                p4n[c] = _interp(t_out, fp.t[sel] - info.filter_delay_s, fp.value[sel], "nearest")
-        q1, q2 = _rotate(p4[0], p4[1], cd, sd)
-        n1, n2 = _rotate(p4n[0], p4n[1], cd, sd)
-        nan_bad = np.where(ok, 1.0, np.nan)
+        ls_cols = np.column_stack([getattr(ls, name) for name in LS_COLS])
+        if fp is None:
+            fp_t = fp_v = np.zeros(0)
+            fp_c, fp_ok = np.zeros(0, np.int64), np.zeros(0, np.bool_)
+        else:
+            fp_t, fp_c, fp_v, fp_ok = fp.t - info.filter_delay_s, fp.component, fp.value, fp.valid
+        d = disc_rows(t_out, ls_cols, ls.valid, fp_t, fp_c, fp_v, fp_ok, info.mount_angle_rad,
+                      info.encoder_latency_s - info.filter_delay_s, info.tilt_rad, float(self.stall_rate),
+                      buf.a_ref, self.fp_interp == "nearest")  # fmt: skip
+        col = {name: d[:, j] for j, name in enumerate(DISC_COLS)}
+        ct2 = math.cos(info.tilt_rad) ** 2
         return {
-            "f": (f1 * nan_bad, f2 * nan_bad),
-            "var": (r11, r22),
-            "cov": r12,
-            "f4": (q1 / ct, q2 / ct),
-            "f4n": (n1 / ct, n2 / ct),
-            "ok": ok,
-            "dc": (ls.dc + buf.a_ref) * nan_bad,
+            "f": (col["f1"], col["f2"]),
+            "var": (col["var1"], col["var2"]),
+            "cov": col["cov12"],
+            "f4": (col["f4_1"], col["f4_2"]),
+            "f4n": (col["f4n_1"], col["f4n_2"]),
+            "ok": col["ok"] > 0.5,
+            "dc": col["dc"],
             "rate": ls.rate,
             "sigma": ls.sigma,
             "sd_dc": np.sqrt(ls.var_dc),
-            "h": (ls.h_f1 / ct**2, ls.h_f2 / ct**2),
+            "h": (ls.h_f1 / ct2, ls.h_f2 / ct2),
             "fp": fp,
         }
 
     def _compute(self, t_out: np.ndarray) -> Estimates:
         k = len(t_out)
         nan3 = np.full((k, 3), np.nan)
-        f_parts: list[list] = [[], [], []]  # per body axis: (value, var, disc, slot)
-        f4_parts: list[list] = [[], [], []]
-        f4n_parts: list[list] = [[], [], []]
+        # Per disc (in disc-axis order) and in-plane slot: LS value and variance, four-point
+        # (as asked, and nearest); body axes see them as kernels.SEEN_BY says (IN_PLANE).
+        comp = np.full((4, k, 3, 2), np.nan)
+        cov = nan3.copy()
+        have = np.zeros(3, np.bool_)
         valid = np.ones(k, dtype=bool)
         dc, disc_rate, noise, h = nan3.copy(), nan3.copy(), nan3.copy(), np.full((k, 3, 2), np.nan)
         terms = {}
@@ -490,23 +484,18 @@ class OnlineEstimator:
                 valid[:] = False
                 continue
             d = terms[axis] = self._disc_terms(buf, t_out)
-            e1, e2 = IN_PLANE[axis]
-            f_parts[e1].append((d["f"][0], d["var"][0], axis, 0))
-            f_parts[e2].append((d["f"][1], d["var"][1], axis, 1))
-            f4_parts[e1].append(d["f4"][0])
-            f4_parts[e2].append(d["f4"][1])
-            f4n_parts[e1].append(d["f4n"][0])
-            f4n_parts[e2].append(d["f4n"][1])
+            have[axis] = True
+            for j, key in enumerate(("f", "var", "f4", "f4n")):
+                comp[j, :, axis, 0], comp[j, :, axis, 1] = d[key]
+            cov[:, axis] = d["cov"]
             valid &= d["ok"]
             dc[:, axis], disc_rate[:, axis], noise[:, axis] = d["dc"], d["rate"], d["sigma"]
             h[:, axis, 0], h[:, axis, 1] = d["h"]
-        f, f_sigma, f4 = nan3.copy(), nan3.copy(), nan3.copy()
-        f4n = _mean_finite(f4n_parts, k)
+        f_val, f_var, f4_val, f4n_val = comp
         # Stillness and calibration on the equal-weight mean (needs no noise model), then
         # each row is weighted by the noise measured at the last still period before it
         # (steadier than one window's residual), or by its window's residual before any.
-        f_eq = _mean_finite([[v for v, *_ in parts] for parts in f_parts], k)
-        sd_eq = np.sqrt(_mean_finite([[var for _, var, *_ in parts] for parts in f_parts], k) / 2)
+        f_eq, sd_eq, f4n = equal_means(f_val, f_var, f4n_val, have, SEEN_BY)
         valid_eq = valid & np.all(np.isfinite(f_eq), axis=1)
         for axis, d in terms.items():
             self._collect_sums(self.discs[axis], t_out, d["fp"])
@@ -530,39 +519,7 @@ class OnlineEstimator:
                         s2 = terms[axis]["sigma"][rows] ** 2
                         scale[rows, axis] = kappa * cal.noise**2 / np.where(s2 > 0, s2, np.nan)
         self.noise_corr.prune(float(t_out[-1]), self.rest_s)
-        for parts in f_parts:
-            for j, (v, var, axis, slot) in enumerate(parts):
-                parts[j] = (v, var * scale[:, axis], axis, slot)
-        for axis in terms:
-            terms[axis]["cov"] = terms[axis]["cov"] * scale[:, axis]
-        weights: dict[tuple[int, int], np.ndarray] = {}
-        for body in range(3):
-            if not f_parts[body]:
-                continue
-            vals = np.stack([v for v, *_ in f_parts[body]])
-            wts = 1.0 / np.stack([var for _, var, *_ in f_parts[body]])
-            use = np.isfinite(vals) & np.isfinite(wts)
-            wts = np.where(use, wts, 0.0)
-            tot = np.sum(wts, axis=0)
-            with np.errstate(invalid="ignore", divide="ignore"):
-                f[:, body] = np.sum(np.where(use, vals, 0.0) * wts, axis=0) / tot
-                f_sigma[:, body] = np.sqrt(1.0 / tot)
-                for (_, _, axis, slot), wt in zip(f_parts[body], wts, strict=True):
-                    weights[(axis, slot)] = wt / tot
-            f4s = np.stack(f4_parts[body])
-            fin = np.isfinite(f4s)
-            with np.errstate(invalid="ignore", divide="ignore"):
-                f4[:, body] = np.sum(np.where(fin, f4s, 0.0), axis=0) / np.sum(fin, axis=0)
-        # Fused covariance: one disc's pair (f1, f2) feeds two body axes.
-        f_cov = nan3.copy()
-        for j, (b1, b2) in enumerate(((0, 1), (1, 2), (2, 0))):
-            axis = next(a for a, pair in IN_PLANE.items() if set(pair) == {b1, b2})
-            if axis in terms:
-                e1, _ = IN_PLANE[axis]
-                w1 = weights.get((axis, 0))
-                w2 = weights.get((axis, 1))
-                if w1 is not None and w2 is not None:
-                    f_cov[:, j] = w1 * w2 * terms[axis]["cov"]
+        f, f_sigma, f4, f_cov = fuse(f_val, f_var * scale[:, :, None], f4_val, cov * scale, have, SEEN_BY)
         valid &= np.all(np.isfinite(f), axis=1)
         w, w_inc, err = self._rates(t_out, terms, f, states)
         q = self._attitude(t_out, w, f, valid)
@@ -596,15 +553,13 @@ class OnlineEstimator:
             rows = (t_out >= t_from) & (t_out < t_to)
             for axis, cal in state.items():
                 bias[rows, axis] = cal.bias(t_out[rows], self.drift, self.drift_span_s)
-        for _ in range(2):  # cross terms from the other discs' rates
-            w_new = np.full((k, 3), np.nan)
-            for axis, d in terms.items():
-                buf = self.discs[axis]
-                b = bias[:, axis]
-                x = b - self._corrected_dc(buf, d["dc"], w, f)
-                with np.errstate(invalid="ignore"):
-                    w_new[:, axis] = np.sqrt(np.maximum(x, 0.0) / buf.k_eff) - d["rate"]
-            w = w_new
+        have = np.array([a in terms for a in range(3)])
+        k_eff = np.array([self.discs[a].k_eff if a in terms else 1.0 for a in range(3)])
+        tilt_sin = np.array([math.sin(self.discs[a].info.tilt_rad) if a in terms else 0.0 for a in range(3)])
+        dc, rate = np.full((k, 3), np.nan), np.full((k, 3), np.nan)
+        for axis, d in terms.items():
+            dc[:, axis], rate[:, axis] = d["dc"], d["rate"]
+        w = gyro_free_rates(dc, rate, f, bias, k_eff, tilt_sin, have, 2)  # 2 passes: cross terms from the others
         w_inc = np.full((k, 3), np.nan)
         for axis in terms:
             w_inc[:, axis] = self._incremental(self.discs[axis], t_out)
@@ -640,6 +595,10 @@ class OnlineEstimator:
             return events
         ends = np.arange(max(n, m - k + 1), m + 1)  # windows [e - n, e) ending in this block
         starts = ends - n
+        # Only windows that start after the last still period used can be used: the others
+        # are not looked at (at rest, that is most of them).
+        later = rows["t"][starts] > self.still_until
+        ends, starts = ends[later], starts[later]
         if len(terms) < 3 or len(ends) == 0:
             return events
         vals = np.column_stack([rows["f"], rows["x"]])
@@ -661,10 +620,17 @@ class OnlineEstimator:
         # Windows may not overlap a period already used; then the first in order wins,
         # and further ones must start after it.
         t_rows = rows["t"]
-        for j in np.flatnonzero(still):
+        cand = np.flatnonzero(still)
+        t_start = t_rows[starts[cand]]  # increasing
+        pos = 0
+        while pos < len(cand):
+            # The next still window that starts after the last period used.
+            pos += int(np.searchsorted(t_start[pos:], self.still_until, side="right"))
+            if pos >= len(cand):
+                break
+            j = cand[pos]
+            pos += 1
             t0, t1 = t_rows[starts[j]], t_rows[ends[j] - 1]
-            if t0 <= self.still_until:
-                continue
             first = not all(self.discs[a].cal.b for a in range(3))
             if not first and not self.zaru:
                 break
