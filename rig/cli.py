@@ -503,8 +503,6 @@ def cmd_emulate(args) -> int:
     _positive("--duration", args.duration)
     motion, cfg = _motion_and_rig(args)
     rig = EmulatedRig(cfg, motion, seed=args.seed)
-    if args.link == "virtual":
-        raise UsageError("--link virtual lives inside one process: use `rig run --emulate ... --link virtual`")
     try:
         emulated = links.start(args.link, rig, fd=args.fd)
     except ValueError as e:
@@ -773,10 +771,11 @@ def build_parser() -> argparse.ArgumentParser:
     e = sub.add_parser("emulate", help="run the emulated prototype alone and print where to connect")
     e.add_argument(
         "--link",
-        choices=EMULATED_LINKS,
+        choices=[link for link in EMULATED_LINKS if link != "virtual"],  # (python-can's virtual bus: one process)
         default="pty",
         help="pty: one shared UART; ptys: one UART per disc; slcan: an SLCAN adapter on a pty; "
-        "socketcand: a server on 127.0.0.1 (default pty)",
+        "socketcand: a server on 127.0.0.1 (default pty). A virtual CAN bus lives inside one process: "
+        "`rig run --emulate SCENARIO --link virtual`",
     )
     e.add_argument(
         "--fd",
