@@ -86,18 +86,18 @@ def _check_viewer(args) -> None:
 
 
 def _prepare_estimator() -> None:
-    """Load the estimator's compiled kernels; a machine's first run compiles them (10-20 s),
-    and says so rather than sit silent."""
+    """Load the host's compiled kernels (rig.pipeline.warm_up); a machine's first run compiles
+    them (10-30 s), and says so rather than sit silent."""
     import threading
 
-    from .estimator.kernels import warm_up
+    from .pipeline import warm_up
 
     t = time.monotonic()
     th = threading.Thread(target=warm_up, name="rig-warm-up", daemon=True)
     th.start()
     th.join(1.0)
     if th.is_alive():
-        print("compiling the estimator's kernels (a machine's first run only; cached for later runs) ...",
+        print("compiling the host's kernels (a machine's first run only; cached for later runs) ...",
               file=sys.stderr)  # fmt: skip
         th.join()
         print(f"compiled in {time.monotonic() - t:.0f} s", file=sys.stderr)

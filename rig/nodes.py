@@ -1,35 +1,37 @@
 """Host-side view of each node: device info, counters, unwrapping and sample decoding.
 
 `NodeTracker.ingest` takes decoded messages in arrival order and returns, per
-node, new samples as physical arrays in host time. Per-batch bookkeeping is a
-Python loop over batches (32+ samples each); samples are decoded with numpy.
+node, new samples as physical arrays in host time. Sample batches are worked
+on as columns (`SampleBatches`: what the UART decoder's columnar mode gives;
+SampleBatch objects, as CAN gives them, are put into columns first), so the
+bookkeeping of a run of batches is a few array operations, and their samples
+are decoded in one compiled pass (`protocol.kernels.decode_samples`). Only a
+run that shows a restart or a clock step is walked batch by batch.
 """
 
 from __future__ import annotations
 
 import math
-from collections import defaultdict
 from dataclasses import dataclass, field
 
 import numpy as np
 
+from .protocol.kernels import decode_samples, group_by_node, unwrap_run
 from .protocol.messages import (
-    ANGLE_COUNTS,
-    FLAG_ENC_ERR,
-    FLAG_SAT,
     Ack,
     DeviceInfo,
     Header,
     Message,
     SampleBatch,
+    SampleBatches,
     Status,
     TimesyncResp,
-    decode_batches,
 )
 from .timesync import ClockMap
 
 TWO_PI = 2.0 * math.pi
-FAST_MIN_BATCHES = 4  # unwrap this many batches and more at once, with numpy
+FAST_MIN_BATCHES = 4  # fewer batches than this (or a segment's first) are checked as one by one
+STEP_PERIODS = 5.0  # a batch start this many sample periods off what its index implies: a clock step
 MAX_PENDING_BATCHES = 4096  # batches held while a node's DEVICE_INFO is still missing
 MAX_SLEW = 1e-4  # s/s: how fast a change of the clock map enters the sample times (100 ppm)
 MAX_SLEW_ERROR = 0.005  # s: a larger change is stepped (a false gap once) rather than slewed for minutes
@@ -37,8 +39,8 @@ MAX_SLEW_ERROR = 0.005  # s: a larger change is stepped (a false gap once) rathe
 
 def _step_limit(st) -> float:
     """Ticks by which a batch's start may miss the time its index implies before it
-    counts as a clock step: 5 sample periods (timestamp jitter is far below one)."""
-    return 5.0 * st.period_ticks
+    counts as a clock step: STEP_PERIODS sample periods (timestamp jitter is far below one)."""
+    return STEP_PERIODS * st.period_ticks
 
 
 def _signed32(x: int) -> int:
@@ -77,7 +79,8 @@ class NodeState:
     last_first: int | None = None
     segment: int = 0
     clock: ClockMap = field(default_factory=ClockMap)
-    pending: list[SampleBatch] = field(default_factory=list)
+    pending: list[SampleBatches] = field(default_factory=list)  # each holding its own records only
+    pending_count: int = 0  # batches in `pending`
     pending_dropped: int = 0
     acks: list[Ack] = field(default_factory=list)
     timesync: list[tuple[TimesyncResp, float]] = field(default_factory=list)
@@ -112,34 +115,79 @@ class NodeTracker:
             self.nodes[node] = NodeState(node)
         return self.nodes[node]
 
-    def ingest(self, received: list[tuple[Header, Message]], t_host: float) -> list[NodeSamples]:
-        by_node: dict[int, list[SampleBatch]] = defaultdict(list)
+    def ingest(self, received: list[tuple[Header | None, Message | SampleBatches]], t_host: float) -> list[NodeSamples]:
+        """Messages in arrival order: (Header, Message) pairs, and (None, SampleBatches)
+        from a columnar UART decoder."""
+        work: dict[int, list[SampleBatches]] = {}  # per node, the batches to decode, in arrival order
+        run: list = []  # adjacent sample messages (SampleBatch or SampleBatches) not yet taken
         for h, m in received:
+            if isinstance(m, SampleBatch | SampleBatches):
+                run.append(m)
+                continue
+            if run:
+                self._take_run(run, work)
+                run = []
+            assert h is not None
             st = self.state(h.node)
             if isinstance(m, DeviceInfo) and h.seq == 0:
                 st.last_seq = None  # a node's first message after boot: its counter restarts
             self._count_seq(st, h.seq)
-            if isinstance(m, SampleBatch):
-                if st.info is None:
-                    if len(st.pending) >= MAX_PENDING_BATCHES:
-                        st.pending.pop(0)
-                        st.pending_dropped += 1
-                    st.pending.append(m)
-                else:
-                    by_node[m.node].append(m)
-            elif isinstance(m, DeviceInfo):
+            if isinstance(m, DeviceInfo):
                 first = st.info is None
                 st.info = m
                 if first and st.pending:
-                    by_node[m.node][:0] = st.pending
-                    st.pending = []
+                    work.setdefault(m.node, [])[:0] = st.pending
+                    st.pending, st.pending_count = [], 0
             elif isinstance(m, Status):
                 st.status = m
             elif isinstance(m, Ack):
                 st.acks.append(m)
             elif isinstance(m, TimesyncResp):
                 self._timesync(st, m, t_host)
-        return [ns for n, bs in by_node.items() for ns in self._decode(self.nodes[n], bs)]
+        if run:
+            self._take_run(run, work)
+        return [ns for n, parts in work.items() for ns in self._decode(self.nodes[n], SampleBatches.concat(parts))]
+
+    def _take_run(self, run: list, work: dict[int, list[SampleBatches]]) -> None:
+        """Adjacent sample messages: seq counting per node, then each node's batches
+        queued for decoding, or held while its DEVICE_INFO is missing."""
+        parts, objects = [], []
+        for m in run:
+            if isinstance(m, SampleBatch):
+                objects.append(m)
+                continue
+            if objects:
+                parts.append(SampleBatches.of(objects))
+                objects = []
+            parts.append(m)
+        if objects:
+            parts.append(SampleBatches.of(objects))
+        batches = SampleBatches.concat(parts)
+        nodes, bounds, order, seq_lost = group_by_node(batches.node, batches.seq)
+        if len(nodes) > 1:
+            batches = batches[order]
+        for g, node in enumerate(nodes.tolist()):
+            a, b = int(bounds[g]), int(bounds[g + 1])
+            mine = batches[a:b] if len(nodes) > 1 else batches
+            st = self.state(node)
+            if st.last_seq is not None:
+                st.messages_lost += (int(mine.seq[0]) - st.last_seq - 1) & 0xFF
+            st.messages_lost += int(seq_lost[g])
+            st.last_seq = int(mine.seq[-1])
+            if st.info is not None:
+                work.setdefault(node, []).append(mine)
+                continue
+            st.pending.append(mine.compact())  # (not a view of the read's records: held for long)
+            st.pending_count += len(mine)
+            excess = st.pending_count - MAX_PENDING_BATCHES
+            while excess > 0:  # the oldest go
+                drop = min(excess, len(st.pending[0]))
+                st.pending[0] = st.pending[0][drop:]
+                if not len(st.pending[0]):
+                    del st.pending[0]
+                st.pending_count -= drop
+                st.pending_dropped += drop
+                excess -= drop
 
     def _timesync(self, st: NodeState, m: TimesyncResp, t_host: float) -> None:
         """A two-way exchange (SPEC 5.4): the request bounds the offset from below, the
@@ -161,75 +209,78 @@ class NodeTracker:
             st.messages_lost += (seq - st.last_seq - 1) & 0xFF
         st.last_seq = seq
 
-    def _decode(self, st: NodeState, batches: list[SampleBatch]) -> list[NodeSamples]:
+    def _decode(self, st: NodeState, batches: SampleBatches) -> list[NodeSamples]:
         """New samples of one node: one NodeSamples per run between restarts (a node
         that resets starts a new segment: its own clock map, its own estimator buffer)."""
         info = st.info
         assert info is not None
         hz = float(info.timestamp_hz)
-        out = []
-        while batches:
+        out: list[NodeSamples] = []
+        while len(batches):
+            k = len(batches)
             fast = self._unwrap_fast(st, batches, hz)
             steps: list[int] = []
             if fast is not None:
-                used, (t0u, idxu) = len(batches), fast
+                used, (t0u, idxu) = k, fast
             else:
                 used, t0u, idxu, steps = self._unwrap_each(st, batches, hz)
             if used:
-                out.append(self._samples(st, decode_batches(batches[:used], t0u, idxu), hz, steps))
-            batches = batches[used:]
-            if batches:  # batches[0] starts after a restart
-                st.restarts += 1
-                st.segment += 1
-                st.clock.reset()
-                st.last_t0 = st.last_first = st.last_end_index = None
+                out.append(self._samples(st, batches if used == k else batches[:used], t0u, idxu, hz, steps))
+            if used == k:
+                break
+            batches = batches[used:]  # batches[0] starts after a restart
+            st.restarts += 1
+            st.segment += 1
+            st.clock.reset()
+            st.last_t0 = st.last_first = st.last_end_index = None
         return out
 
     @staticmethod
-    def _unwrap_fast(st: NodeState, batches: list[SampleBatch], hz: float):
-        """Unwrap times and indices of many batches at once; None if a restart is among
-        them (then `_unwrap_each` takes them one by one)."""
-        if st.last_t0 is None or len(batches) < FAST_MIN_BATCHES:
-            return None  # (for a batch or two, the plain loop is quicker than numpy's set-up)
-        n = len(batches)
-        raw = np.array([(b.t0, b.first_index, b.span, b.n) for b in batches], dtype=np.int64).reshape(n, 4)
-        t_host = np.fromiter((b.t_host for b in batches), dtype=np.float64, count=n)
-        prev = np.concatenate(([st.last_t0 & 0xFFFFFFFF], raw[:-1, 0]))
-        prev_i = np.concatenate(([st.last_first & 0xFFFFFFFF], raw[:-1, 1]))
-        dt = ((raw[:, 0] - prev + (1 << 31)) & 0xFFFFFFFF) - (1 << 31)
-        di = ((raw[:, 1] - prev_i + (1 << 31)) & 0xFFFFFFFF) - (1 << 31)
-        if (dt < 0).any() or (di < 0).any():
+    def _unwrap_fast(st: NodeState, batches: SampleBatches, hz: float):
+        """Unwrap times and indices of the batches in one compiled pass; None if a restart
+        or a clock step is among them (then `_unwrap_each` takes them one by one).
+
+        A segment's first batches and short runs are checked as `_unwrap_each` checks
+        them (each against the period the one before set), longer runs against the
+        period known before them, as this path always did: the same results as when
+        these were two separate loops."""
+        h, k = batches.head, len(batches)  # (rows: see HEAD_FIELDS)
+        start = st.last_t0 is None  # (the first batch of a segment is taken as it is)
+        few = start or k < FAST_MIN_BATCHES
+        ok, t0u, idxu, lost, end, period, seen = unwrap_run(
+            h[3], h[2], h[4], h[5], int(h[3, 0]) if start else st.last_t0, int(h[2, 0]) if start else st.last_first,
+            -1 if st.last_end_index is None else st.last_end_index, st.period_ticks, STEP_PERIODS, few, hz,
+        )  # fmt: skip
+        if not ok:
             return None
-        if st.period_ticks > 0 and (np.abs(dt - di * st.period_ticks) > _step_limit(st)).any():
-            return None  # a clock step among them: batch by batch
-        t0u = st.last_t0 + np.cumsum(dt)
-        idxu = st.last_first + np.cumsum(di)
-        ends = idxu + raw[:, 3]
-        prev_end = np.concatenate(([st.last_end_index if st.last_end_index is not None else idxu[0]], ends[:-1]))
-        st.samples_lost += int(np.maximum(idxu - prev_end, 0).sum())
-        st.frames += n
-        st.last_t0, st.last_first, st.last_end_index = int(t0u[-1]), int(idxu[-1]), int(ends[-1])
-        multi = raw[:, 3] > 1
-        if multi.any():
-            j = int(np.flatnonzero(multi)[-1])
-            st.period_ticks = raw[j, 2] / (raw[j, 3] - 1)
-        st.clock.observe_many((t0u + raw[:, 2]) / hz, t_host)
+        st.samples_lost += lost
+        st.frames += k
+        st.last_t0, st.last_first, st.last_end_index = int(t0u[-1]), int(idxu[-1]), end
+        if period >= 0:  # (-1: no batch of two samples or more among them)
+            st.period_ticks = period
+        if k < FAST_MIN_BATCHES:  # (observe_many's set-up costs more than a few plain calls)
+            for dev, host in zip(seen.tolist(), batches.t_host.tolist(), strict=True):
+                st.clock.observe(dev, host)
+        else:
+            st.clock.observe_many(seen, batches.t_host)
         return t0u, idxu
 
     @staticmethod
-    def _unwrap_each(st: NodeState, batches: list[SampleBatch], hz: float):
+    def _unwrap_each(st: NodeState, batches: SampleBatches, hz: float):
         """Batch by batch, up to (not including) the first that shows a restart: a time
         or a sample index that went backwards. Returns (batches used, t0s, indices, the
         batches whose clock stepped)."""
         t0u = np.empty(len(batches), dtype=np.int64)
         idxu = np.empty(len(batches), dtype=np.int64)
         steps: list[int] = []
-        for i, b in enumerate(batches):
+        cols = (batches.t0.tolist(), batches.first_index.tolist(), batches.span.tolist(), batches.n.tolist(),
+                batches.t_host.tolist())  # fmt: skip
+        for i, (b_t0, b_first, b_span, b_n, b_host) in enumerate(zip(*cols, strict=True)):
             if st.last_t0 is None:
-                t0, first = b.t0, b.first_index
+                t0, first = b_t0, b_first
             else:
-                dt = _signed32(b.t0 - st.last_t0)
-                di = _signed32(b.first_index - st.last_first)
+                dt = _signed32(b_t0 - st.last_t0)
+                di = _signed32(b_first - st.last_first)
                 if dt < 0 or di < 0:
                     return i, t0u[:i], idxu[:i], steps
                 if st.period_ticks > 0 and abs(dt - di * st.period_ticks) > _step_limit(st):
@@ -245,56 +296,50 @@ class NodeTracker:
             if st.last_end_index is not None and first > st.last_end_index:
                 st.samples_lost += first - st.last_end_index
             st.last_t0, st.last_first = t0, first
-            st.last_end_index = first + b.n
-            if b.n > 1:
-                st.period_ticks = b.span / (b.n - 1)
+            st.last_end_index = first + b_n
+            if b_n > 1:
+                st.period_ticks = b_span / (b_n - 1)
             t0u[i], idxu[i] = t0, first
-            st.clock.observe((t0 + b.span) / hz, b.t_host)
+            st.clock.observe((t0 + b_span) / hz, b_host)
         return len(batches), t0u, idxu, steps
 
-    def _samples(self, st: NodeState, d, hz: float, clock_steps: list[int] | None = None) -> NodeSamples:
+    def _samples(self, st: NodeState, batches: SampleBatches, t0u: np.ndarray, idxu: np.ndarray, hz: float,
+                 clock_steps: list[int] | None = None) -> NodeSamples:  # fmt: skip
         info = st.info
         assert info is not None
-        st.samples += len(d.raw)
-        t_dev = d.ticks / hz
-        bad = (d.flags & (FLAG_ENC_ERR | FLAG_SAT)) != 0
-        st.flagged += int(bad.sum())
+        c, h = st.clock, batches.head
+        phys, index, bad, flagged = decode_samples(batches.records, h[6], h[5], h[4], t0u, idxu, hz, info.scale,
+                                                   c.offset, c.drift, c.t_ref, *self._slew(st))  # fmt: skip
+        t, t_dev, angle, accel = phys[0], phys[1], phys[2], phys[3]
+        st.samples += len(t_dev)
+        st.flagged += flagged
         if clock_steps:  # the device time between these and the samples before them is unknown
-            bad[d.batch_start[clock_steps]] = True
-        return NodeSamples(
-            node=st.node,
-            t=self._slewed(st, t_dev),
-            t_dev=t_dev,
-            index=d.index,
-            angle=d.angle.astype(np.float64) * (TWO_PI / ANGLE_COUNTS),
-            accel=d.raw.astype(np.float64) * info.scale,
-            bad=bad,
-            segment=st.segment,
-        )
+            bad[(np.cumsum(batches.n) - batches.n)[clock_steps]] = True
+        if len(t_dev):
+            st.slew_from = (float(t_dev[-1]), float(t[-1]), st.segment)
+        return NodeSamples(node=st.node, t=t, t_dev=t_dev, index=index, angle=angle, accel=accel, bad=bad,
+                           segment=st.segment)  # fmt: skip
 
     @staticmethod
-    def _slewed(st: NodeState, t_dev: np.ndarray) -> np.ndarray:
+    def _slew(st: NodeState) -> tuple[bool, float, float, float]:
         """Host times of new samples: the clock map, entered gradually.
 
         The map is refitted as bounds arrive, and its offset can move by a fraction
         of a millisecond. Applied at once, that would put a step into the sample
         times (a false gap, a false rate); like NTP, the difference is slewed out
         at MAX_SLEW instead, so host time stays continuous and monotonic.
+
+        Returns what `decode_samples` applies: (on, the error e0 at the last sample's
+        device time t_prev, t_prev, MAX_SLEW); a sample at t_dev gets the map's time
+        plus sign(e0) * max(|e0| - MAX_SLEW * (t_dev - t_prev), 0).
         """
-        target = st.clock.to_host(t_dev)
-        if len(t_dev) == 0:
-            return target
-        if st.slew_from is not None and st.slew_from[2] == st.segment:
-            t_prev, h_prev, _ = st.slew_from
-            e0 = h_prev - float(st.clock.to_host(np.array([t_prev]))[0])
-            if abs(e0) > MAX_SLEW_ERROR:  # far off (a first estimate, a backlog): step, as NTP does
-                e0 = 0.0
-            left = np.maximum(abs(e0) - MAX_SLEW * (t_dev - t_prev), 0.0)
-            out = target + math.copysign(1.0, e0) * left
-        else:
-            out = target
-        st.slew_from = (float(t_dev[-1]), float(out[-1]), st.segment)
-        return out
+        if st.slew_from is None or st.slew_from[2] != st.segment:
+            return False, 0.0, 0.0, MAX_SLEW
+        t_prev, h_prev, _ = st.slew_from
+        e0 = h_prev - st.clock.to_host(t_prev)
+        if abs(e0) > MAX_SLEW_ERROR:  # far off (a first estimate, a backlog): step, as NTP does
+            e0 = 0.0
+        return True, e0, t_prev, MAX_SLEW
 
     def summary(self) -> dict:
         return {str(n): s.summary() for n, s in sorted(self.nodes.items())}

@@ -14,16 +14,24 @@ from typing import Any
 
 import numpy as np
 
-from .estimator.kernels import warm_up
+from .estimator import kernels as estimator_kernels
 from .estimator.online import Estimates, OnlineEstimator
 from .nodes import NodeTracker
+from .protocol import kernels as protocol_kernels
 from .protocol.can import CanDecoder
-from .protocol.messages import SampleBatch
+from .protocol.messages import SampleBatch, SampleBatches
 from .protocol.uart import UartDecoder
 from .transport.can_link import FLAG_ERR, FLAG_EXT, FLAG_RTR
 from .viz import RerunSink
 
 LINK_STATS_PERIOD = 0.5  # s of host time between link-health points
+
+
+def warm_up() -> None:
+    """Load the host's compiled loops (framing and tracking, the estimator): numba compiles
+    them on a machine's first run (10-30 s) and caches them for later runs."""
+    protocol_kernels.warm_up()
+    estimator_kernels.warm_up()
 
 
 @dataclass
@@ -48,13 +56,13 @@ class Pipeline:
     hold_s: float = 0.02
     # Called with every new block of estimates, as soon as it exists (a latency probe, a consumer).
     on_estimates: Callable[[Estimates], None] | None = None
-    decoder: UartDecoder = field(default_factory=UartDecoder)
+    decoder: UartDecoder = field(default_factory=lambda: UartDecoder(columnar=True))
     tracker: NodeTracker = field(default_factory=NodeTracker)
     calibration: Any = None  # a rig.calibration CalibrationFile: replaces the nodes' DEVICE_INFO constants
 
     def __post_init__(self) -> None:
-        # The estimator's compiled loops: loaded (or, on a machine's first run, compiled) now,
-        # before a live link delivers data, not on the first block of samples.
+        # The compiled loops: loaded (or, on a machine's first run, compiled) now, before a
+        # live link delivers data, not on the first block of samples.
         warm_up()
         # One framing decoder per serial port (channel): one port per disc, or one shared.
         self.uart_decoders: dict[int, UartDecoder] = {0: self.decoder}
@@ -63,13 +71,13 @@ class Pipeline:
         self._rates = _Rates()
         self.t_last = float("nan")
         self.unaligned_time = False  # host times missing: nodes aligned on their first sample
-        self._held: list = []  # (header, SampleBatch) not yet tracked
+        self._held: list = []  # sample messages not yet tracked, as the decoders gave them
         self._held_since = math.nan
 
     def feed_uart(self, data: bytes, t_host: float, channel: int = 0) -> None:
         dec = self.uart_decoders.get(channel)
         if dec is None:
-            dec = self.uart_decoders[channel] = UartDecoder()
+            dec = self.uart_decoders[channel] = UartDecoder(columnar=True)
         self._process(dec.feed(data, t_host), t_host)
 
     def feed_can(self, frames: list[tuple], t_host: float) -> None:
@@ -104,7 +112,7 @@ class Pipeline:
             return
         if math.isnan(t_host):
             self.unaligned_time = True
-        samples_only = all(isinstance(m, SampleBatch) for _, m in received)
+        samples_only = all(isinstance(m, SampleBatch | SampleBatches) for _, m in received)
         if self._held or (self.hold_s > 0 and samples_only):
             if not self._held:
                 self._held_since = t_host

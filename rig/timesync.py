@@ -50,6 +50,8 @@ class ClockMap:
         self._cur_key: int | None = None
         self._cur: _Bin | None = None
         self._pending_lower: tuple[int, float] | None = None  # a lower bound for a bin not yet open
+        self._defer_fit = False  # inside observe_many: only the last roll's fit is ever read
+        self._fit_due = False
         self.offset = float("nan")  # at t_ref
         self.drift = 0.0  # s/s
         self.t_ref = 0.0
@@ -69,7 +71,10 @@ class ClockMap:
     def _roll(self, key: int) -> None:
         if self._cur is not None:
             self.bins.append(self._cur)
-            self._fit()
+            if self._defer_fit:
+                self._fit_due = True
+            else:
+                self._fit()
         self._cur_key, self._cur = key, None
 
     def observe(self, t_dev: float, t_host: float) -> None:
@@ -104,11 +109,19 @@ class ClockMap:
                 self.observe(d, h)
             return
         keys = np.floor_divide(t_dev, self.bin_s).astype(np.int64)
-        cuts = np.flatnonzero(np.diff(keys)) + 1
-        for a, b in zip(np.concatenate(([0], cuts)), np.concatenate((cuts, [len(keys)])), strict=True):
-            off = t_host[a:b] - t_dev[a:b]
-            i = a + int(np.argmin(off))  # the first of the smallest, as `observe` keeps it
-            self.observe(float(t_dev[i]), float(t_host[i]))
+        cuts = (np.flatnonzero(keys[1:] != keys[:-1]) + 1).tolist()
+        off = t_host - t_dev
+        # A fit reads only the bins, and nothing here reads a fit: one fit, after the last roll.
+        self._defer_fit = True
+        try:
+            for a, b in zip([0, *cuts], [*cuts, len(keys)], strict=True):
+                i = a + int(off[a:b].argmin())  # the first of the smallest, as `observe` keeps it
+                self.observe(float(t_dev[i]), float(t_host[i]))
+        finally:
+            self._defer_fit = False
+        if self._fit_due:
+            self._fit_due = False
+            self._fit()
 
     def observe_lower(self, t_dev: float, t_host: float) -> None:
         """Lower bound: a message the host sent at t_host arrived at device time t_dev."""
@@ -127,18 +140,19 @@ class ClockMap:
     def _fit(self) -> None:
         two_way = [b for b in self.bins if b.lower > -math.inf and b.lower <= b.upper]
         gaps = [0.5 * (b.upper - b.lower) for b in two_way]
-        self.uncertainty = float(np.mean(gaps)) if gaps else float("nan")
+        self.uncertainty = _mean(np.array(gaps)) if gaps else float("nan")
         # One kind of bin per fit: two-way midpoints once there are enough of them, else
         # the upper bounds. Mixing them would move the line whenever the mix changes.
-        use = two_way if len(two_way) >= 4 else list(self.bins)
+        midpoints = len(two_way) >= 4
+        use = two_way if midpoints else self.bins
         t = np.array([b.t_dev for b in use])
-        v = np.array([b.value if len(two_way) >= 4 else b.upper for b in use])
+        v = np.array([b.value for b in use] if midpoints else [b.upper for b in use])
         self.t_ref = float(t[-1])
         if len(use) < 4 or t[-1] - t[0] < MIN_DRIFT_SPAN_S:
             # Too short a span to tell drift from delay noise: the offset alone.
             self.drift = 0.0
-            self.offset = float(np.median(v) if len(two_way) >= 4 else np.min(v))
-            self.residual = float(np.sqrt(np.mean((v - self.offset) ** 2)))
+            self.offset = float(np.median(v) if midpoints else v.min())
+            self.residual = math.sqrt(_mean((v - self.offset) ** 2))
             return
         drift, off = _line(t - self.t_ref, v)
         resid = v - (off + drift * (t - self.t_ref))
@@ -147,13 +161,13 @@ class ClockMap:
             t, v = t[~late], v[~late]
             drift, off = _line(t - self.t_ref, v)
             resid = v - (off + drift * (t - self.t_ref))
-        self.residual = float(np.sqrt(np.mean(resid**2)))
-        if len(two_way) < 4:
+        self.residual = math.sqrt(_mean(resid**2))
+        if not midpoints:
             # One-way only: every bin is an upper bound, so the line goes under all of them.
-            off += float(np.min(resid))
+            off += float(resid.min())
         self.drift, self.offset = float(drift), float(off)
 
-    def to_host(self, t_dev: np.ndarray) -> np.ndarray:
+    def to_host(self, t_dev: np.ndarray | float) -> np.ndarray | float:
         return t_dev + self.offset + self.drift * (t_dev - self.t_ref)
 
     def summary(self) -> dict:
@@ -166,11 +180,17 @@ class ClockMap:
         }
 
 
+def _mean(x: np.ndarray) -> float:
+    """np.mean of a float64 array, the same sum and division without its Python overhead
+    (refitted at every bin, several times each)."""
+    return float(np.add.reduce(x) / len(x))
+
+
 def _line(x: np.ndarray, v: np.ndarray) -> tuple[float, float]:
     """Least-squares line v = off + slope x, as (slope, off): the closed form about the
     mean (a few dozen bins, refitted at every bin: np.polyfit's general solver was
     ~15 % of the node tracker's time)."""
-    xm, vm = float(np.mean(x)), float(np.mean(v))
+    xm, vm = _mean(x), _mean(v)
     dx = x - xm
     slope = float(np.dot(dx, v - vm) / np.dot(dx, dx))
     return slope, vm - slope * xm

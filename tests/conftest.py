@@ -4,9 +4,9 @@ import pytest
 
 @pytest.fixture(scope="session", autouse=True)
 def _compiled_kernels():
-    """The estimator's numba kernels compiled (a fresh clone's first run) or loaded once, before
+    """The host's numba kernels compiled (a fresh clone's first run) or loaded once, before
     any test: not inside a test that times a live link."""
-    from rig.estimator.kernels import warm_up
+    from rig.pipeline import warm_up
 
     warm_up()
 

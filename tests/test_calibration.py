@@ -29,9 +29,9 @@ from rig.config import ConfigError, load_rig
 from rig.emulator.motion import EulerMotion
 from rig.emulator.scenarios import lookup
 from rig.emulator.simulate import simulate
-from rig.estimator.kernels import warm_up
 from rig.estimator.online import OnlineEstimator
 from rig.evaluate import truth_at
+from rig.pipeline import warm_up
 from rig.report import replay
 
 BENCH = Path(__file__).resolve().parent.parent / "examples" / "bench.toml"

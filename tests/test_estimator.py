@@ -324,11 +324,13 @@ def test_warm_up_reaches_every_kernel_with_the_argument_types_real_data_has():
     from rig.emulator.motion import Static
     from rig.emulator.rig import EmulatedRig
     from rig.estimator import kernels
-    from rig.pipeline import Pipeline
+    from rig.pipeline import Pipeline, warm_up
+    from rig.protocol import kernels as protocol_kernels
     from rig.protocol.uart import frame
 
-    kernels.warm_up()
-    compiled = {name: f for name, f in vars(kernels).items() if isinstance(f, CPUDispatcher)}
+    warm_up()
+    compiled = {f"{mod.__name__}.{name}": f for mod in (kernels, protocol_kernels)
+                for name, f in vars(mod).items() if isinstance(f, CPUDispatcher)}  # fmt: skip
     before = {name: len(f.signatures) for name, f in compiled.items()}
     rig = EmulatedRig(default_rig(), Static(10.0, -5.0), seed=3)
     p = Pipeline()

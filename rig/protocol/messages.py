@@ -10,7 +10,7 @@ import math
 import struct
 import zlib
 from collections import Counter
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 from enum import IntEnum
 from typing import NamedTuple
 
@@ -153,7 +153,7 @@ def check_message(raw: bytes | bytearray | memoryview) -> Header:
 
 @dataclass(slots=True)
 class SampleBatch:
-    """One SAMPLES message, its records left packed until `decode_batches` (vectorised)."""
+    """One SAMPLES message, its records left packed until the node tracker decodes them."""
 
     node: int
     seq: int
@@ -169,6 +169,81 @@ class SampleBatch:
 
     def payload(self) -> bytes:
         return SAMPLES_HEADER.pack(self.first_index, self.t0, self.span) + self.records
+
+
+HEAD_FIELDS = ("node", "seq", "first_index", "t0", "span", "n", "offset")  # rows of SampleBatches.head
+
+
+@dataclass(slots=True, eq=False)
+class SampleBatches:
+    """Consecutive SAMPLES messages as columns, one per message: what
+    `UartDecoder(columnar=True)` returns for a run of them, and what the node tracker
+    works on. Message i has n[i] records at records[offset[i] : offset[i] + 5 * n[i]].
+
+    `head` holds the int64 header columns as rows (HEAD_FIELDS; each a contiguous
+    view: `node`, `seq`, ...), so selecting messages is one operation, not seven.
+    `records` is a writable uint8 array, `t_host` the host receive time of each."""
+
+    head: np.ndarray  # (7, k) int64
+    records: np.ndarray
+    t_host: np.ndarray  # (k,) float64
+
+    node = property(lambda self: self.head[0])
+    seq = property(lambda self: self.head[1])
+    first_index = property(lambda self: self.head[2])
+    t0 = property(lambda self: self.head[3])
+    span = property(lambda self: self.head[4])
+    n = property(lambda self: self.head[5])
+    offset = property(lambda self: self.head[6])
+
+    def __len__(self) -> int:
+        return len(self.t_host)
+
+    def __getitem__(self, part: slice | np.ndarray) -> SampleBatches:
+        """The messages a slice or an index array picks (records shared, not copied)."""
+        return SampleBatches(self.head[:, part], self.records, self.t_host[part])
+
+    @classmethod
+    def of(cls, batches: list[SampleBatch]) -> SampleBatches:
+        """SampleBatch objects (from CAN, or built by hand) as columns."""
+        k = len(batches)
+        head = np.empty((len(HEAD_FIELDS), k), dtype=np.int64)
+        head[:6] = np.array([(b.node, b.seq, b.first_index, b.t0, b.span, b.n) for b in batches],
+                            dtype=np.int64).reshape(k, 6).T  # fmt: skip
+        nbytes = head[5] * SAMPLE_RECORD_SIZE
+        head[6] = np.cumsum(nbytes) - nbytes
+        records = np.frombuffer(bytearray(b"".join(b.records for b in batches)), dtype=np.uint8)
+        return cls(head, records, np.fromiter((b.t_host for b in batches), dtype=np.float64, count=k))
+
+    @classmethod
+    def concat(cls, parts: list[SampleBatches]) -> SampleBatches:
+        if len(parts) == 1:
+            return parts[0]
+        head = np.concatenate([p.head for p in parts], axis=1)
+        at, base = 0, 0
+        for p in parts:  # each part's offsets, into the joined records
+            if base:
+                head[6, at : at + len(p)] += base
+            at += len(p)
+            base += len(p.records)
+        return cls(head, np.concatenate([p.records for p in parts]), np.concatenate([p.t_host for p in parts]))
+
+    def compact(self) -> SampleBatches:
+        """A copy holding only its own messages' records (a read's columns hold every node's)."""
+        nbytes = self.n * SAMPLE_RECORD_SIZE
+        head = self.head.copy()
+        head[6] = np.cumsum(nbytes) - nbytes
+        pick = np.repeat(self.offset - head[6], nbytes) + np.arange(int(nbytes.sum()))
+        return SampleBatches(head, self.records[pick], self.t_host.copy())
+
+    def messages(self) -> list[tuple[Header, SampleBatch]]:
+        """As the per-message API has them: one (Header, SampleBatch) per message."""
+        rec = self.records.tobytes()
+        return [
+            (Header(VERSION, _SAMPLES, node, seq, SAMPLES_HEADER.size + SAMPLE_RECORD_SIZE * n),
+             SampleBatch(node, seq, first, t0, span, rec[o : o + SAMPLE_RECORD_SIZE * n], t))
+            for (node, seq, first, t0, span, n, o), t in zip(self.head.T.tolist(), self.t_host.tolist(), strict=True)
+        ]  # fmt: skip
 
 
 def pack_sample_records(angle: np.ndarray, raw: np.ndarray, flags: np.ndarray | int = 0) -> bytes:
@@ -446,35 +521,3 @@ def decode(raw: bytes | bytearray | memoryview, t_host: float = float("nan")) ->
 
 
 _CLASS_OF = {v: k for k, v in _TYPE_OF.items()}
-
-
-@dataclass
-class DecodedSamples:
-    """Samples of many batches of one node, as flat arrays (vectorised decode)."""
-
-    index: np.ndarray  # int64, unwrapped later by the node tracker
-    ticks: np.ndarray  # float64 device ticks (fractional: reconstructed sample instants)
-    angle: np.ndarray  # uint16 counts
-    raw: np.ndarray  # int32
-    flags: np.ndarray  # uint8
-    batch_start: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=np.int64))
-
-
-def decode_batches(batches: list[SampleBatch], t0_unwrapped: np.ndarray, index_unwrapped: np.ndarray) -> DecodedSamples:
-    """Decode the records of many batches at once.
-
-    `t0_unwrapped` and `index_unwrapped` are the batches' first-sample tick and
-    index after the node tracker unwrapped them (one entry per batch).
-    """
-    if not batches:
-        e = np.zeros(0)
-        return DecodedSamples(e.astype(np.int64), e, e.astype(np.uint16), e.astype(np.int32), e.astype(np.uint8))
-    counts = np.fromiter((b.n for b in batches), dtype=np.int64, count=len(batches))
-    spans = np.fromiter((b.span for b in batches), dtype=np.float64, count=len(batches))
-    angle, raw, flags = unpack_sample_records(b"".join(b.records for b in batches))
-    starts = np.concatenate(([0], np.cumsum(counts)[:-1]))
-    k = np.arange(counts.sum()) - np.repeat(starts, counts)  # index within batch
-    step = np.where(counts > 1, spans / np.maximum(counts - 1, 1), 0.0)
-    ticks = np.repeat(t0_unwrapped.astype(np.float64), counts) + k * np.repeat(step, counts)
-    index = np.repeat(index_unwrapped.astype(np.int64), counts) + k
-    return DecodedSamples(index, ticks, angle, raw, flags, starts)

@@ -2,20 +2,29 @@
 
 `UartDecoder` accepts bytes in any chunking and never raises on bad input:
 each delimited frame gets exactly one verdict, counted in `counts`.
+
+A compiled scan (`kernels.scan_frames`) takes a read apart in one pass and
+accepts the good SAMPLES frames, nearly all of a stream; every other frame
+goes through the Python codec (`_frame`), which gives every verdict.
 """
 
 from __future__ import annotations
 
 from collections import Counter
 
+import numpy as np
 from cobs import cobs
 
-from .messages import MAX_MESSAGE, Header, Message, ProtocolError, VerdictCounts, decode
+from . import kernels
+from .kernels import MAX_ENCODED
+from .messages import Header, Message, ProtocolError, SampleBatches, VerdictCounts, decode
 
 Received = tuple[Header, Message]
+# What `UartDecoder(columnar=True)` returns: a run of consecutive SAMPLES messages of one
+# read comes as one SampleBatches, with no header of its own (each message's is in its columns).
+Columnar = Received | tuple[None, SampleBatches]
 
 DELIMITER = b"\x00"
-MAX_ENCODED = MAX_MESSAGE + (MAX_MESSAGE + 253) // 254  # without the delimiter: 1029
 
 
 def frame(message: bytes) -> bytes:
@@ -28,9 +37,14 @@ class UartDecoder(VerdictCounts):
 
     `counts` holds one entry per verdict of SPEC 3 (`ok`, `crc`, ...),
     `bytes_skipped` every byte not part of an accepted frame.
+
+    `feed` returns (Header, Message) pairs in arrival order; with `columnar=True`
+    each run of SAMPLES messages between other messages comes as one
+    (None, SampleBatches) instead of a pair per message (the pipeline's fast path).
     """
 
-    def __init__(self) -> None:
+    def __init__(self, columnar: bool = False) -> None:
+        self.columnar = columnar
         self._buf = bytearray()
         self._discarding = False  # inside an oversize run, until the next delimiter
         self.counts: Counter[str] = Counter()
@@ -43,27 +57,44 @@ class UartDecoder(VerdictCounts):
         """Bytes held waiting for a delimiter."""
         return len(self._buf)
 
-    def feed(self, data: bytes | bytearray | memoryview, t_host: float = float("nan")) -> list[Received]:
+    def feed(self, data: bytes | bytearray | memoryview, t_host: float = float("nan")) -> list:
+        """The messages the bytes complete: list[Received], or list[Columnar] when columnar."""
         self.bytes_in += len(data)
         self._buf += data
         if DELIMITER[0] not in data:
             self._check_oversize()
             return []
-        parts = self._buf.split(DELIMITER)
-        self._buf = parts.pop()
-        out: list[Received] = []
-        for part in parts:
-            if self._discarding:
-                self._discarding = False
-                self.bytes_skipped += len(part) + 1
-                continue
-            if not part:
-                continue  # idle delimiter
-            msg = self._frame(part, t_host)
-            if msg is not None:
-                out.append(msg)
+        start = 0
+        if self._discarding:  # the rest of an oversize run, up to its delimiter
+            start = self._buf.index(DELIMITER) + 1
+            self.bytes_skipped += start
+            self._discarding = False
+        buf = self._buf
+        end, head, records, others = kernels.scan_frames(np.frombuffer(buf, np.uint8), start, kernels.CRC_TABLES)
+        self._buf = buf[end:]
+        k = head.shape[1]
+        if k:
+            self.counts["ok"] += k
+        run = SampleBatches(head, records, np.full(k, t_host))
+        out: list = []
+        done = 0  # messages of `run` already placed
+        for lo, hi, before in others.tolist():
+            got = self._frame(buf[lo:hi], t_host)
+            if got is not None:
+                if before > done:
+                    self._place(out, run[done:before])
+                    done = before
+                out.append(got)
+        if k > done:
+            self._place(out, run[done:] if done else run)
         self._check_oversize()
         return out
+
+    def _place(self, out: list, run: SampleBatches) -> None:
+        if self.columnar:
+            out.append((None, run))
+        else:
+            out.extend(run.messages())
 
     def _check_oversize(self) -> None:
         if len(self._buf) > MAX_ENCODED:

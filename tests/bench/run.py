@@ -88,7 +88,7 @@ def bench_throughput(seconds: float) -> dict:
     res: dict = {}
 
     def decode_uart():
-        dec, tr = UartDecoder(), NodeTracker()
+        dec, tr = UartDecoder(columnar=True), NodeTracker()
         for data, t in chunks:
             tr.ingest(dec.feed(data, t), t)
 
@@ -96,7 +96,7 @@ def bench_throughput(seconds: float) -> dict:
     bulk = chunked(wire, arrivals, chunk_s=1.0)  # a replay reads big blocks
 
     def decode_uart_bulk():
-        dec, tr = UartDecoder(), NodeTracker()
+        dec, tr = UartDecoder(columnar=True), NodeTracker()
         for data, t in bulk:
             tr.ingest(dec.feed(data, t), t)
 
@@ -119,7 +119,7 @@ def bench_throughput(seconds: float) -> dict:
         res[key] = samples / best_of(decode_can)
 
     # Estimator alone, on decoded samples, block by block as live.
-    dec, tr = UartDecoder(), NodeTracker()
+    dec, tr = UartDecoder(columnar=True), NodeTracker()
     blocks = [(tr.ingest(dec.feed(data, t), t), t) for data, t in chunks]
     infos = {n: s.info for n, s in tr.nodes.items()}
 
