@@ -35,6 +35,11 @@ STEP_PERIODS = 5.0  # a batch start this many sample periods off what its index 
 MAX_PENDING_BATCHES = 4096  # batches held while a node's DEVICE_INFO is still missing
 MAX_SLEW = 1e-4  # s/s: how fast a change of the clock map enters the sample times (100 ppm)
 MAX_SLEW_ERROR = 0.005  # s: a larger change is stepped (a false gap once) rather than slewed for minutes
+# ... unless the step would go back in time: the host times of one node must only increase (the
+# estimator finds its windows by time), so a map that moved later is caught up at half speed,
+# up to this far (a backlog read in one go: 0.25-0.5 s); beyond, stepped back all the same.
+BACK_SLEW = 0.5
+MAX_BACK_SLEW_ERROR = 2.0
 
 
 def _step_limit(st) -> float:
@@ -327,7 +332,9 @@ class NodeTracker:
         The map is refitted as bounds arrive, and its offset can move by a fraction
         of a millisecond. Applied at once, that would put a step into the sample
         times (a false gap, a false rate); like NTP, the difference is slewed out
-        at MAX_SLEW instead, so host time stays continuous and monotonic.
+        at MAX_SLEW instead, so host time stays continuous and monotonic. A change of
+        more than MAX_SLEW_ERROR is stepped forward (a false gap once), but caught up at
+        BACK_SLEW (host time running at half speed) where a step would go back.
 
         Returns what `decode_samples` applies: (on, the error e0 at the last sample's
         device time t_prev, t_prev, MAX_SLEW); a sample at t_dev gets the map's time
@@ -337,6 +344,8 @@ class NodeTracker:
             return False, 0.0, 0.0, MAX_SLEW
         t_prev, h_prev, _ = st.slew_from
         e0 = h_prev - st.clock.to_host(t_prev)
+        if MAX_SLEW_ERROR < e0 <= MAX_BACK_SLEW_ERROR:  # the map moved later: never step back
+            return True, e0, t_prev, BACK_SLEW
         if abs(e0) > MAX_SLEW_ERROR:  # far off (a first estimate, a backlog): step, as NTP does
             e0 = 0.0
         return True, e0, t_prev, MAX_SLEW

@@ -312,6 +312,25 @@ def test_disc_rate_is_right_when_host_time_steps():
     assert np.allclose(e.disc_rate[rows], w, rtol=2e-3), np.nanmin(e.disc_rate, axis=0)
 
 
+def test_host_time_stepping_back_lets_the_samples_before_go(tmp_path):
+    """The node tracker keeps each node's host times increasing (a map that moves later is
+    caught up at half speed) up to 2 s; a larger step back still reaches the estimator.
+    Windows are found by time: the samples before the step are let go (with them kept,
+    the incremental rate was 8e10 rad/s there)."""
+    items, _ = _samples(tmp_path)
+    stepped = []
+    for ns, info in items:
+        if ns.t[0] > 2.0:  # every block from 2 s on, 50 ms earlier
+            ns = NodeSamples(ns.node, ns.t - 0.05, ns.t_dev, ns.index, ns.angle, ns.accel, ns.bad, ns.segment)
+        stepped.append((ns, info))
+    est = OnlineEstimator()
+    out = _feed(stepped, est)
+    assert all(buf.time_steps == 1 for buf in est.discs.values())
+    ok = out.valid & np.all(np.isfinite(out.w_inc), axis=1)
+    assert ok[out.t > 2.5].sum() > 150 and np.all(np.abs(out.w_inc[ok]) < 1.0)
+    assert np.all(np.isfinite(out.f[ok]))
+
+
 # ---------------------------------------------------------------- compiled kernels
 
 
@@ -340,30 +359,3 @@ def test_warm_up_reaches_every_kernel_with_the_argument_types_real_data_has():
     assert len(p.estimates()) > 300 and p.estimator.discs[0].cal.b  # through a still period
     after = {name: len(f.signatures) for name, f in compiled.items()}
     assert after == before, {name: (before[name], after[name]) for name in after if after[name] != before[name]}
-
-
-def test_host_time_stepping_back_between_reads_lets_the_samples_before_go():
-    """A host that reads a backlog in one go (1 s of messages stamped with one read time)
-    gets a clock map whose first estimates step the host times of the next read back by
-    a quarter second and more. Windows are found by time: the samples before the step are
-    dropped (the incremental rate was 8e10 rad/s there)."""
-    from rig.emulator.config import default_rig
-    from rig.emulator.motion import Static
-    from rig.emulator.rig import EmulatedRig, UartTiming
-    from rig.pipeline import Pipeline
-    from rig.protocol.uart import frame
-
-    rig = EmulatedRig(default_rig(), Static(10.0, -5.0), seed=1)
-    timing = UartTiming(rig.cfg.baud)
-    p = Pipeline()
-    for t_read in np.arange(1.0, 6.01, 1.0):  # every message that arrived, read once a second
-        ems = [em for step in np.arange(t_read - 0.75, t_read + 0.01, 0.25) for em in rig.advance(step)]
-        data = b"".join(frame(em.message) for em in ems)
-        p.feed_uart(data, max(timing.arrival(em.t_emit, len(frame(em.message))) for em in ems))
-    p.finish()
-    e = p.estimates()
-    assert sum(buf.time_steps for buf in p.estimator.discs.values()) > 0  # the case this is about
-    ok = e.valid & np.all(np.isfinite(e.w_inc), axis=1)
-    w = e.w[ok]
-    assert ok.sum() > 500 and np.all(np.abs(e.w_inc[ok]) < 0.5) and np.all(np.abs(w[np.isfinite(w)]) < 0.5)
-    assert np.all(np.diff(e.t) > 0)

@@ -52,3 +52,28 @@ def test_fast_and_per_batch_unwrapping_agree_across_the_wrap():
         sa, sb = tr_a.nodes[n].summary(), tr_b.nodes[n].summary()
         assert sa["samples_lost"] == sb["samples_lost"] > 0 and sa["restarts"] == sb["restarts"] == 0
         assert sa["frames_ok"] == sb["frames_ok"]
+
+
+def test_host_times_only_increase_when_the_clock_map_moves_later():
+    """A host reading a backlog in one go (here every message of the last second, stamped
+    with one read time) gets a first clock map a quarter to half a second late; the next
+    read's bounds move it earlier. Stepping there would take a node's host times back
+    (the estimator finds windows by time): they are caught up at half speed instead."""
+    from rig.emulator.rig import UartTiming
+    from rig.nodes import BACK_SLEW
+
+    rig = EmulatedRig(default_rig(), Static(10.0, -5.0), seed=1)
+    timing = UartTiming(rig.cfg.baud)
+    dec, tr = UartDecoder(), NodeTracker()
+    times: dict[int, list[np.ndarray]] = {}
+    for t_read in np.arange(1.0, 6.01, 1.0):
+        ems = [em for step in np.arange(t_read - 0.75, t_read + 0.01, 0.25) for em in rig.advance(step)]
+        t_host = max(timing.arrival(em.t_emit, len(frame(em.message))) for em in ems)
+        for ns in tr.ingest(dec.feed(b"".join(frame(em.message) for em in ems), t_host), t_host):
+            times.setdefault(ns.node, []).append(ns.t)
+    for node, parts in times.items():
+        t = np.concatenate(parts)
+        steps = np.diff(t)
+        assert np.all(steps > 0), (node, steps.min())
+        # where it caught up, at half speed: no sample closer than half the sample period
+        assert steps.min() >= BACK_SLEW / 4000 * 0.99, (node, steps.min())
