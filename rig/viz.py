@@ -1,8 +1,16 @@
 """Live plots in rerun: raw samples per disc, fused estimates, DC terms, rates, link health.
 
-Everything high-rate goes in columns (`send_columns`): one call per block
-per entity, never one `log` per sample. The timeline `time` is host time in
-seconds, onto which every node's clock is mapped.
+Everything goes in columns (`send_columns`), never one `log` per sample: the
+sink queues what it is given and sends each series as one chunk per
+`flush_s` of data (0.1 s to a viewer, 5 s to a file). The timeline `time` is
+host time in seconds, onto which every node's clock is mapped.
+
+Where the time goes (rerun-sdk 0.41, README Benchmarks): rerun's cost is per
+chunk (~50-150 µs of CPU each) and per row (~60-90 ns: a row id, the time,
+the value, LZ4 in the file writer's thread); the arrays are built for it
+directly (`_Times`, `rr.ComponentColumn` with shared offsets; pyarrow comes
+with rerun-sdk), not with `rr.TimeColumn` / `rr.Scalars.columns`, which take
+5-10x longer to build them.
 """
 
 from __future__ import annotations
@@ -12,12 +20,14 @@ import socket
 import subprocess
 import sys
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
+import pyarrow as pa
 import rerun as rr
 import rerun.blueprint as rrb
+from rerun.components import ColorBatch, Position2DBatch, RadiusBatch, ScalarBatch
 
 from .estimator.online import AXIS_NAMES, Estimates
 from .nodes import NodeSamples
@@ -25,11 +35,11 @@ from .nodes import NodeSamples
 TIMELINE = "time"
 FLUSH_S = 0.1  # s of data per column block sent to a viewer: the live view's extra latency
 # ... and to an .rrd file: few, large chunks, since the SDK keeps ~0.7 KB per chunk in memory
-# all run long for the file's footer (RerunSink); 5 s blocks and a 2 s batcher tick (rerun's
-# default for files is 0.2 s: one chunk per angle-view refresh) take a full-rate run from
-# ~29 to ~8 chunks/s (measured: README, Soak).
+# all run long for the file's footer (RerunSink): 5 s blocks (measured: README, Soak).
 FLUSH_FILE_S = 5.0
-FILE_BATCH_TICK_S = 2.0
+# Everything goes out in columns (send_columns, written at once), nothing through rerun's
+# batcher; its tick only costs wake-ups (the default 8 ms for a viewer: ~5-8 ms of CPU a second).
+BATCHER_TICK_S = 2.0
 ANGLE_VIEW_PERIOD = 0.2  # s between refreshes of the accel-against-angle view
 ANGLE_VIEW_POINTS = 512
 DEFAULT_MEMORY_LIMIT = "1GiB"  # the viewer's default (75 % of RAM) has wedged machines
@@ -132,8 +142,75 @@ def spawn_viewer(memory_limit: str = DEFAULT_MEMORY_LIMIT, headless: bool = Fals
     raise RuntimeError(f"the rerun viewer did not listen on 127.0.0.1:{port} within {timeout:.0f} s")
 
 
+_SCALARS = rr.Scalars.descriptor_scalars()
+_offsets = np.arange(1, dtype=np.int32)
+
+
+def _unit_offsets(n: int) -> np.ndarray:
+    """0, 1, ..., n: one scalar per row (what rr.Scalars.columns builds, here a view of one array)."""
+    global _offsets
+    if len(_offsets) <= n:
+        _offsets = np.arange(max(n + 1, 2 * len(_offsets)), dtype=np.int32)
+    return _offsets[: n + 1]
+
+
+def _cat(parts: list[np.ndarray], rows: int, width: int = 1) -> np.ndarray:
+    """np.concatenate of many small float64 blocks (`rows` rows of `width` in all), ~3x faster:
+    one bytes join instead of numpy's per-array work. Anything else (another dtype, a strided
+    view: the byte count or the join tells) goes to np.concatenate."""
+    if len(parts) > 1 and parts[0].dtype == np.float64:
+        try:
+            buf = b"".join(parts)
+        except (BufferError, TypeError, ValueError):
+            buf = b""
+        if len(buf) == 8 * rows * width:
+            out = np.frombuffer(buf, dtype=np.float64)
+            return out if width == 1 else out.reshape(rows, width)
+    return np.concatenate(parts).astype(np.float64, copy=False)
+
+
+class _Times:
+    """The `time` column of a block (rerun's TimeColumnLike): seconds as int64 nanoseconds, truncated as
+    rr.TimeColumn(duration=...) does, without its per-element null check (~5x faster)."""
+
+    def __init__(self, t: np.ndarray):
+        self.times = pa.array((t * 1e9).astype(np.int64)).view(pa.duration("ns"))
+
+    @classmethod
+    def from_ns(cls, t_ns: np.ndarray) -> _Times:
+        self = cls.__new__(cls)
+        self.times = pa.array(t_ns.astype(np.int64)).view(pa.duration("ns"))
+        return self
+
+    def timeline_name(self) -> str:
+        return TIMELINE
+
+    def as_arrow_array(self) -> pa.Array:
+        return self.times
+
+
+@dataclass(slots=True)
+class _DiscQueue:
+    """One disc's raw samples since the last flush, and its accel-against-angle view."""
+
+    name: str  # the series name, with the node id
+    t_first: float = 0.0  # time of the oldest sample queued
+    t: list[np.ndarray] = field(default_factory=list)
+    accel: list[np.ndarray] = field(default_factory=list)
+    angle: list[np.ndarray] = field(default_factory=list)  # rad, as received
+    n: int = 0  # samples queued
+    refresh: list[tuple[float, int]] = field(default_factory=list)  # angle-view refreshes: (time, samples queued)
+    last_refresh: float = -1e9
+    tail_deg: np.ndarray = field(default_factory=lambda: np.zeros(0))  # the newest samples already sent,
+    tail_accel: np.ndarray = field(default_factory=lambda: np.zeros(0))  # for the next refreshes' windows
+
+
 class RerunSink:
-    """One rerun recording: saved to .rrd, a spawned viewer, or a viewer at a URL.
+    """One recording: saved to .rrd, a spawned viewer, or a viewer at a URL.
+
+    `samples`, `estimates` and `link` only queue (list appends, no conversion); a series goes
+    out when it holds `flush_s` of data, as one chunk (`send_columns`), and `close` sends the rest.
+    What a viewer shows so lags by up to `flush_s` (FLUSH_S, 0.1 s), the angle view too.
 
     `footer`: with `save`, write rerun's RRD footer at the end (a manifest of every chunk: random
     access to big files; `rerun rrd verify` wants it). To write it the SDK keeps each chunk's
@@ -153,7 +230,7 @@ class RerunSink:
         headless: bool = False,
         footer: bool = True,
     ):
-        batcher = rr.ChunkBatcherConfig(flush_tick=FILE_BATCH_TICK_S) if save is not None else None
+        batcher = rr.ChunkBatcherConfig(flush_tick=BATCHER_TICK_S)
         self.rec = rr.RecordingStream("rig", recording_id=recording_id, batcher_config=batcher)
         # One timeline, device time mapped to host time; no log_time/log_tick beside it.
         self.rec.set_log_time_enabled(False)
@@ -173,91 +250,180 @@ class RerunSink:
         # Saved files take big blocks (fewer chunks, quicker to open); a live viewer small ones.
         self.flush_s = FLUSH_FILE_S if save is not None else FLUSH_S
         self._static_done: set[str] = set()
-        self._angle_t: dict[str, float] = {}
-        self._angle_buf: dict[str, tuple[np.ndarray, np.ndarray]] = {}
-        self._queue: dict[str, tuple[list, list]] = {}
+        self._discs: dict[str, _DiscQueue] = {}
+        self._est: list[Estimates] = []
+        self._est_t0 = 0.0
+        self._queue: dict[str, tuple[list[np.ndarray], list[np.ndarray]]] = {}
         self._queue_t0: dict[str, float] = {}
 
+    # --- queueing: cheap, once per received block ---
+    # Each series goes out when it holds `flush_s` of data (or spans that much backwards, as
+    # after a clock step): one chunk per entity and flush, whatever the size of the blocks.
+
     def _cols(self, path: str, t: np.ndarray, values: np.ndarray) -> None:
-        """Queue a column block; blocks go out together every FLUSH_S of data time, so
-        the recording holds a few large chunks, not one per received message."""
+        """Queue a column block for `path` (link health, a few values a second)."""
         if len(t) == 0:
             return
         q = self._queue.setdefault(path, ([], []))
         q[0].append(np.asarray(t, dtype=np.float64))
         q[1].append(np.asarray(values, dtype=np.float64))
-        if t[-1] - self._queue_t0.setdefault(path, float(t[0])) >= self.flush_s:
-            self._flush(path)
-
-    def _flush(self, path: str) -> None:
-        ts, vs = self._queue.pop(path, ([], []))
-        self._queue_t0.pop(path, None)
-        if not ts:
-            return
-        rr.send_columns(
-            path,
-            indexes=[rr.TimeColumn(TIMELINE, duration=np.concatenate(ts))],
-            columns=rr.Scalars.columns(scalars=np.concatenate(vs)),
-            recording=self.rec,
-        )
-
-    def _name(self, path: str, name: str, axis: str | None = None, width: float = 1.5) -> None:
-        if path not in self._static_done:
-            color = AXIS_COLORS.get((axis or "").lower())
-            self.rec.log(path, rr.SeriesLines(names=name, colors=color, widths=width), static=True)
-            self._static_done.add(path)
+        t0 = self._queue_t0.setdefault(path, float(t[0]))
+        if abs(float(t[-1]) - t0) >= self.flush_s:
+            self._flush_cols(path)
 
     def samples(self, axis_name: str, ns: NodeSamples) -> None:
-        path = f"disc/{axis_name}/accel"
-        self._name(path, f"disc {axis_name} (node {ns.node})", axis_name, 1.0)
-        self._cols(path, ns.t, ns.accel)
-        if len(ns.t) == 0:
+        t = ns.t
+        n = len(t)
+        if n == 0:
             return
-        # Against angle: the newest samples as points (x: angle in degrees), a few times a second.
-        ang, acc = self._angle_buf.get(axis_name, (np.zeros(0), np.zeros(0)))
-        ang = np.concatenate((ang, np.degrees(ns.angle)))[-ANGLE_VIEW_POINTS:]
-        acc = np.concatenate((acc, ns.accel))[-ANGLE_VIEW_POINTS:]
-        self._angle_buf[axis_name] = (ang, acc)
-        if ns.t[-1] - self._angle_t.get(axis_name, -1e9) < ANGLE_VIEW_PERIOD:
-            return
-        self._angle_t[axis_name] = float(ns.t[-1])
-        pts = np.column_stack([ang, -(acc - np.mean(acc))])  # 2D views grow downwards: flip y
-        self.rec.set_time(TIMELINE, duration=float(ns.t[-1]))
-        color = AXIS_COLORS[axis_name.lower()]
-        self.rec.log(f"angle/{axis_name}", rr.Points2D(pts, colors=color, radii=0.8))
+        d = self._discs.get(axis_name)
+        if d is None:
+            d = self._discs[axis_name] = _DiscQueue(f"disc {axis_name} (node {ns.node})")
+        if d.n == 0:
+            d.t_first = t.item(0)
+        d.t.append(t)
+        d.accel.append(ns.accel)
+        d.angle.append(ns.angle)
+        d.n += n
+        t_last = t.item(-1)
+        # Against angle: the newest samples as points, a few times a second (built at the flush).
+        if t_last - d.last_refresh >= ANGLE_VIEW_PERIOD:
+            d.last_refresh = t_last
+            d.refresh.append((t_last, d.n))
+        if abs(t_last - d.t_first) >= self.flush_s:
+            self._flush_disc(axis_name, d)
 
     def estimates(self, e: Estimates) -> None:
-        if len(e) == 0:
+        t = e.t
+        if len(t) == 0:
             return
-        for i, ax in enumerate(AXIS_NAMES):
-            for group, values in (("fused", e.f), ("fourpoint", e.f4)):
-                path = f"{group}/f{ax}"
-                self._name(path, f"f{ax}", ax)
-                self._cols(path, e.t, values[:, i])
-            for sign, tag in ((1, "plus"), (-1, "minus")):
-                path = f"fused/sigma/f{ax}_{tag}"
-                self._name(path, f"f{ax} {'+' if sign > 0 else '-'}1σ", ax, 0.5)
-                self._cols(path, e.t, e.f[:, i] + sign * e.f_sigma[:, i])
-            self._name(f"rate/w{ax}", f"w{ax}", ax)
-            self._cols(f"rate/w{ax}", e.t, e.w[:, i])
-            self._name(f"disc/{ax.upper()}/dc", f"dc disc {ax.upper()}", ax)
-            self._cols(f"disc/{ax.upper()}/dc", e.t, e.dc[:, i])
-            self._name(f"disc/{ax.upper()}/rate", f"disc {ax.upper()} rate", ax)
-            self._cols(f"disc/{ax.upper()}/rate", e.t, e.disc_rate[:, i])
-        self._cols("link/valid", e.t, e.valid.astype(np.float64))
-        if e.q is not None and np.isfinite(e.q).any():
-            for name, angle in zip(("roll", "pitch", "yaw"), _euler_deg(e.q), strict=True):
-                self._name(f"attitude/{name}", name, {"roll": "x", "pitch": "y", "yaw": "z"}[name])
-                self._cols(f"attitude/{name}", e.t, angle)
+        if not self._est:
+            self._est_t0 = t.item(0)
+        self._est.append(e)
+        if abs(t.item(-1) - self._est_t0) >= self.flush_s:
+            self._flush_estimates()
 
     def link(self, t: float, stats: dict[str, float]) -> None:
         tt = np.array([t])
         for key, value in stats.items():
             self._cols(f"link/{key}", tt, np.array([value]))
 
-    def close(self) -> None:
+    # --- sending: every flush_s of data ---
+
+    def _name(self, path: str, name: str, axis: str | None = None, width: float = 1.5) -> None:
+        if path not in self._static_done:
+            color = AXIS_COLORS.get((axis or "").lower())
+            # Static, as rec.log(..., static=True) logs it, but in columns: send_columns goes out
+            # at once, log() waits for the batcher's tick (long here: BATCHER_TICK_S).
+            cols = rr.SeriesLines.columns(names=[name], colors=None if color is None else [color], widths=[width])
+            rr.send_columns(path, indexes=[], columns=cols, recording=self.rec)
+            self._static_done.add(path)
+
+    def _send(self, path: str, times: _Times, values: np.ndarray) -> None:
+        col = rr.ComponentColumn(_SCALARS, ScalarBatch(values), offsets=_unit_offsets(len(values)))
+        rr.send_columns(path, indexes=[times], columns=[col], recording=self.rec)
+
+    def flush(self) -> None:
+        """Send everything queued (rerun's own sink then takes it from there)."""
+        for axis, d in self._discs.items():
+            self._flush_disc(axis, d)
+        if self._est:
+            self._flush_estimates()
         for path in list(self._queue):
-            self._flush(path)
+            self._flush_cols(path)
+
+    def _flush_cols(self, path: str) -> None:
+        ts, vs = self._queue.pop(path)
+        self._queue_t0.pop(path, None)
+        self._send(path, _Times(np.concatenate(ts)), np.concatenate(vs))
+
+    def _flush_disc(self, axis: str, d: _DiscQueue) -> None:
+        if d.n == 0:
+            return
+        path = f"disc/{axis}/accel"
+        self._name(path, d.name, axis, 1.0)
+        accel = _cat(d.accel, d.n)
+        self._send(path, _Times(_cat(d.t, d.n)), accel)
+        # The angle view's windows reach back into what earlier flushes sent: their newest samples.
+        ang = np.concatenate((d.tail_deg, np.degrees(_cat(d.angle, d.n))))
+        acc = np.concatenate((d.tail_accel, accel))
+        if d.refresh:
+            self._send_angle_view(axis, d, ang, acc)
+        d.tail_deg, d.tail_accel = ang[-ANGLE_VIEW_POINTS:].copy(), acc[-ANGLE_VIEW_POINTS:].copy()
+        d.t, d.accel, d.angle, d.refresh, d.n = [], [], [], [], 0
+
+    def _send_angle_view(self, axis: str, d: _DiscQueue, ang: np.ndarray, acc: np.ndarray) -> None:
+        """One row of points per refresh: the newest ANGLE_VIEW_POINTS samples then, x the angle in
+        degrees, y the accel minus its mean (2D views grow downwards: flipped)."""
+        hi = len(d.tail_deg) + np.array([k for _, k in d.refresh])
+        if hi[0] >= ANGLE_VIEW_POINTS:  # full windows (all but at a run's start): at once
+            idx = hi[:, None] + np.arange(-ANGLE_VIEW_POINTS, 0)
+            a = acc[idx]
+            pts = np.stack((ang[idx], -(a - a.mean(axis=1, keepdims=True))), axis=-1).reshape(-1, 2)
+            lengths = np.full(len(hi), ANGLE_VIEW_POINTS)
+        else:
+            parts = []
+            for h in hi:
+                a = acc[max(0, h - ANGLE_VIEW_POINTS) : h]
+                parts.append(np.column_stack((ang[max(0, h - ANGLE_VIEW_POINTS) : h], -(a - np.mean(a)))))
+            pts, lengths = np.concatenate(parts), np.array([len(x) for x in parts])
+        n = len(hi)
+        offsets = np.zeros(n + 1, dtype=np.int32)
+        np.cumsum(lengths, out=offsets[1:])
+        unit = _unit_offsets(n)
+        cols = [
+            rr.ComponentColumn(rr.Points2D.descriptor_positions(), Position2DBatch(pts), offsets=offsets),
+            rr.ComponentColumn(
+                rr.Points2D.descriptor_colors(), ColorBatch([AXIS_COLORS[axis.lower()]] * n), offsets=unit
+            ),
+            rr.ComponentColumn(rr.Points2D.descriptor_radii(), RadiusBatch(np.full(n, 0.8)), offsets=unit),
+        ]
+        # Each at the time of the block that triggered it, rounded to the ns as rr.set_time does.
+        t_ns = np.round(np.array([t for t, _ in d.refresh]) * 1e9).astype(np.int64)
+        times = _Times.from_ns(t_ns)
+        rr.send_columns(f"angle/{axis}", indexes=[times], columns=cols, recording=self.rec)
+
+    def _flush_estimates(self) -> None:
+        es, self._est = self._est, []
+        lengths = [len(e.t) for e in es]
+        rows = sum(lengths)
+
+        def cat(name: str, width: int = 1) -> np.ndarray:
+            return _cat([getattr(e, name) for e in es], rows, width)
+
+        t = cat("t")
+        times = _Times(t)  # one arrow array for every series of these rows
+        # Each series contiguous: rows of the transposed (k, 3) blocks.
+        f, f4, sigma, w, dc, rate = (
+            np.ascontiguousarray(cat(k, 3).T) for k in ("f", "f4", "f_sigma", "w", "dc", "disc_rate")
+        )
+        for i, ax in enumerate(AXIS_NAMES):
+            for group, values in (("fused", f), ("fourpoint", f4)):
+                self._name(f"{group}/f{ax}", f"f{ax}", ax)
+                self._send(f"{group}/f{ax}", times, values[i])
+            for sign, tag in ((1, "plus"), (-1, "minus")):
+                path = f"fused/sigma/f{ax}_{tag}"
+                self._name(path, f"f{ax} {'+' if sign > 0 else '-'}1σ", ax, 0.5)
+                self._send(path, times, f[i] + sign * sigma[i])
+            self._name(f"rate/w{ax}", f"w{ax}", ax)
+            self._send(f"rate/w{ax}", times, w[i])
+            self._name(f"disc/{ax.upper()}/dc", f"dc disc {ax.upper()}", ax)
+            self._send(f"disc/{ax.upper()}/dc", times, dc[i])
+            self._name(f"disc/{ax.upper()}/rate", f"disc {ax.upper()} rate", ax)
+            self._send(f"disc/{ax.upper()}/rate", times, rate[i])
+        self._send("link/valid", times, cat("valid"))  # bool blocks: np.concatenate, then float64
+        # The attitude of the blocks that have one (any finite value), as logged block by block before.
+        q = cat("q", 4)
+        starts = np.cumsum([0, *lengths[:-1]])
+        keep = np.repeat(np.logical_or.reduceat(np.isfinite(q).any(axis=1), starts), lengths)
+        if keep.any():
+            q_times = times if keep.all() else _Times(t[keep])
+            for name, angle in zip(("roll", "pitch", "yaw"), _euler_deg(q[keep]), strict=True):
+                self._name(f"attitude/{name}", name, {"roll": "x", "pitch": "y", "yaw": "z"}[name])
+                self._send(f"attitude/{name}", q_times, angle)
+
+    def close(self) -> None:
+        self.flush()
         try:  # bounded: a viewer that went away must not hold the run (flush would wait forever)
             self.rec.flush(timeout_sec=CLOSE_FLUSH_S)
         except RuntimeError as e:
