@@ -331,6 +331,34 @@ def test_host_time_stepping_back_lets_the_samples_before_go(tmp_path):
     assert np.all(np.isfinite(out.f[ok]))
 
 
+def test_rates_stay_right_while_the_host_catches_a_late_clock_map_up():
+    """Read once a second (a backlog: every message of the second stamped with one read
+    time), the first clock maps are a quarter to half a second late and the tracker
+    catches them up with host time at half speed (nodes.BACK_SLEW): rates measured by
+    host time would see the disc twice as fast there (the incremental rate, from the
+    four-point crossings, came out at 40-80 rad/s at rest). Both rates are measured on
+    the node's own clock."""
+    from rig.emulator.config import default_rig
+    from rig.emulator.motion import Static
+    from rig.emulator.rig import EmulatedRig, UartTiming
+    from rig.pipeline import Pipeline
+    from rig.protocol.uart import frame
+
+    rig = EmulatedRig(default_rig(), Static(10.0, -5.0), seed=1)
+    timing = UartTiming(rig.cfg.baud)
+    p = Pipeline()
+    for t_read in np.arange(1.0, 6.01, 1.0):
+        ems = [em for step in np.arange(t_read - 0.75, t_read + 0.01, 0.25) for em in rig.advance(step)]
+        p.feed_uart(b"".join(frame(em.message) for em in ems),
+                    max(timing.arrival(em.t_emit, len(frame(em.message))) for em in ems))  # fmt: skip
+    p.finish()
+    e = p.estimates()
+    ok = e.valid & np.all(np.isfinite(e.w_inc), axis=1)
+    w = e.w[ok]
+    assert ok.sum() > 500 and np.all(np.abs(e.w_inc[ok]) < 0.2) and np.all(np.abs(w[np.isfinite(w)]) < 0.2)
+    assert np.all(np.abs(e.disc_rate[ok] - np.nanmedian(e.disc_rate[ok], axis=0)) < 1.0)
+
+
 # ---------------------------------------------------------------- compiled kernels
 
 

@@ -248,18 +248,26 @@ class FourPointResult:
 
 
 def four_point(
-    t: np.ndarray, phi: np.ndarray, a: np.ndarray, bad: np.ndarray, max_gap_s: float = 0.0
+    t: np.ndarray,
+    phi: np.ndarray,
+    a: np.ndarray,
+    bad: np.ndarray,
+    max_gap_s: float = 0.0,
+    t_rate: np.ndarray | None = None,
 ) -> FourPointResult:
     """The paper's method on free-running samples: the signal interpolated (cubic, in
     angle) at each quarter-turn crossing k, and crossing k differenced with k - 2
-    (kernels.four_point_rows)."""
+    (kernels.four_point_rows). `t_rate`: the sample times the disc rate between the two
+    crossings is measured against, if not `t` (as least_squares)."""
     if len(t) < 8:
         empty = np.zeros(0)
         return FourPointResult(empty, empty.astype(np.int64), empty, empty, empty.astype(bool),
                                empty.astype(np.int64), empty)  # fmt: skip
     if max_gap_s <= 0:
         max_gap_s = 3.0 * float(np.median(np.diff(t)))
-    kk, rows, valid = four_point_rows(np.asarray(t, np.float64), np.asarray(phi, np.float64),
-                                      np.asarray(a, np.float64), np.asarray(bad, np.bool_), max_gap_s)  # fmt: skip
+    t = np.asarray(t, np.float64)
+    kk, rows, valid = four_point_rows(t, np.asarray(phi, np.float64), np.asarray(a, np.float64),
+                                      np.asarray(bad, np.bool_), max_gap_s,
+                                      t if t_rate is None else np.asarray(t_rate, np.float64))  # fmt: skip
     return FourPointResult(t=rows[:, 0], component=kk % 2, value=rows[:, 1], dc=rows[:, 2], valid=valid, k=kk,
                            rate=rows[:, 3])  # fmt: skip

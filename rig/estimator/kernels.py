@@ -346,11 +346,12 @@ def ls_rows(w, d, ok, i0, i1, phi, t_rate, p, m_x, m_q, r_x, r_q, binom):
 
 
 @njit(cache=True, nogil=True)
-def four_point_rows(t, phi, a, bad, max_gap):
+def four_point_rows(t, phi, a, bad, max_gap, t_rate):
     """The paper's four-point estimates (demod.four_point): the signal interpolated
     (cubic Lagrange in angle, through the 2 samples either side) at every quarter-turn
     crossing k, and crossing k paired with k - 2. Returns crossing indices k (from the
-    third) and per estimate (t, value, dc, rate) in an (m, 4) array and valid."""
+    third) and per estimate (t, value, dc, rate) in an (m, 4) array and valid; the disc
+    rate between the two crossings is measured against t_rate."""
     n = len(t)
     half_pi = 0.5 * np.pi
     k_lo = np.int64(np.ceil(phi[1] / half_pi))
@@ -359,7 +360,9 @@ def four_point_rows(t, phi, a, bad, max_gap):
     if m < 3:
         return np.zeros(0, np.int64), np.zeros((0, 4)), np.zeros(0, np.bool_)
     a_k = np.empty(m)
-    t_k = np.interp((k_lo + np.arange(m)) * half_pi, phi, t)  # t at each crossing: linear in phase
+    targets = (k_lo + np.arange(m)) * half_pi
+    t_k = np.interp(targets, phi, t)  # t at each crossing: linear in phase
+    r_k = t_k if t_rate is t else np.interp(targets, phi, t_rate)  # ... and on the clock the rate is measured by
     ok_k = np.empty(m, np.bool_)
     for q in range(m):
         target = (k_lo + q) * half_pi
@@ -387,7 +390,7 @@ def four_point_rows(t, phi, a, bad, max_gap):
         out[q - 2, 0] = (t_k[q] + t_k[q - 2]) / 2.0
         out[q - 2, 1] = sign * (a_k[q] - a_k[q - 2]) / 2.0
         out[q - 2, 2] = (a_k[q] + a_k[q - 2]) / 2.0
-        out[q - 2, 3] = np.pi / max(t_k[q] - t_k[q - 2], 1e-12)
+        out[q - 2, 3] = np.pi / max(r_k[q] - r_k[q - 2], 1e-12)
         valid[q - 2] = ok_k[q] and ok_k[q - 2]
     return ks, out, valid
 

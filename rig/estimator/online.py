@@ -440,7 +440,9 @@ class OnlineEstimator:
                            t_shift=info.filter_delay_s, origin=buf.samples.origin + int(i0),
                            t_rate=buf.samples.t_dev[i0:i1],
                            trig=(buf.samples.cos[i0:i1], buf.samples.sin[i0:i1]))  # fmt: skip
-        fp = four_point(t, ph, a, bad, max_gap_s=buf.max_gap_s) if len(t) >= 8 else None
+        fp = (
+            four_point(t, ph, a, bad, max_gap_s=buf.max_gap_s, t_rate=buf.samples.t_dev[i0:i1]) if len(t) >= 8 else None
+        )
         ls_cols = np.column_stack([getattr(ls, name) for name in LS_COLS])
         if fp is None:
             fp_t = fp_v = np.zeros(0)
