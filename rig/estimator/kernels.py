@@ -509,6 +509,63 @@ SEEN_BY = np.array([[[1, 1], [2, 0]], [[0, 0], [2, 1]], [[0, 1], [1, 0]]], np.in
 
 
 @njit(cache=True, nogil=True)
+def block_fits(t, ph, a, c, s, bad, starts, size, checks, max_gap, stall_rate, hann, m_x, m_q, r_x, r_q, binom,
+               edge, min_bins):  # fmt: skip
+    """The noise blocks of `size` samples from each of `starts` (noise.block_stats): per
+    block its Hann-windowed fit residual (fit_residual) and (usable, df, f_hi, f0, residual
+    sum of squares). Not usable: no time span, fewer than min_bins bins in the band
+    (band_power), a singular fit, and with `checks` a flagged sample, a step longer than
+    max_gap or a disc slower than stall_rate."""
+    nb = len(starts)
+    res = np.zeros((nb, size))
+    out = np.full((nb, 5), np.nan)
+    none = np.zeros(0, np.complex128)
+    for b in range(nb):
+        i = starts[b]
+        out[b, 0] = 0.0
+        if checks:
+            flagged = False
+            for j in range(i, i + size):
+                if bad[j] or (j > i and t[j] - t[j - 1] > max_gap):
+                    flagged = True
+                    break
+            if flagged or (ph[i + size - 1] - ph[i]) / max(t[i + size - 1] - t[i], 1e-12) < stall_rate:
+                continue
+        span = t[i + size - 1] - t[i]
+        if not span > 0:
+            continue
+        fs = (size - 1) / span
+        f0 = (ph[i + size - 1] - ph[i]) / span / (2.0 * np.pi)
+        df = fs / size
+        f_hi = min(fs / 8.0, 16.0 * f0, (size // 2) * df)  # (a real FFT's bins end at size/2)
+        _, nbins = band_power(none, 1.0, df, f_hi, f0, edge)
+        if nbins < min_bins:
+            continue
+        y = a[i : i + size] - a[i]
+        r = fit_residual(c[i : i + size], s[i : i + size], y, m_x, m_q, r_x, r_q, binom)
+        if r is None:
+            continue
+        rss = 0.0
+        for j in range(size):
+            rss += r[j] * r[j]
+            res[b, j] = hann[j] * r[j]
+        out[b, 0], out[b, 1], out[b, 2], out[b, 3], out[b, 4] = 1.0, df, f_hi, f0, rss
+    return res, out
+
+
+@njit(cache=True, nogil=True)
+def band_powers(spec, norm, fit, edge):
+    """band_power of each row of spec (rfft of block_fits' residuals) with its block's
+    (df, f_hi, f0) from fit: (psum, bins) per row."""
+    k = spec.shape[0]
+    psum = np.empty(k)
+    bins = np.empty(k, np.int64)
+    for b in range(k):
+        psum[b], bins[b] = band_power(spec[b], norm, fit[b, 1], fit[b, 2], fit[b, 3], edge)
+    return psum, bins
+
+
+@njit(cache=True, nogil=True)
 def _mean_of_finite(x, r, b, have, seen_by):
     """Mean of the finite x[r, disc, slot] over the components that see body axis b."""
     acc = 0.0

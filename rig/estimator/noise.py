@@ -51,7 +51,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .kernels import band_power, fit_residual
+from .kernels import band_powers, block_fits
 
 POOL = 16  # still periods pooled
 MIN_BINS = 8  # per block, else it is not used
@@ -109,30 +109,28 @@ def kappa_of(blocks: list[_Block]) -> float:
     return k if math.isfinite(k) and k > 0 else 1.0
 
 
+def _measure(t, ph, a, c, s, bad, starts: np.ndarray, size: int, checks: bool, max_gap: float = 0.0,
+             stall_rate: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
+    """Blocks of `size` samples from `starts` (kernels.block_fits): usable, psum, bins, rss."""
+    lay = _fit_layout()
+    w, ww = _hann(size)
+    res, fit = block_fits(t, ph, a, c, s, bad, starts, size, checks, max_gap, stall_rate, w, lay.m_x, lay.m_q,
+                          lay.r_x, lay.r_q, lay.binom, EDGE_BINS, MIN_BINS)  # fmt: skip
+    ok = fit[:, 0] > 0.5
+    psum, bins = band_powers(np.fft.rfft(res[ok], axis=1), ww, fit[ok], EDGE_BINS)
+    return ok, psum, bins, fit[ok, 4]
+
+
 def block_stats(
     t: np.ndarray, phase: np.ndarray, a: np.ndarray, trig: tuple[np.ndarray, np.ndarray] | None = None
 ) -> tuple[float, int, float] | None:
     """(periodogram sum over the band, bins, residual sum of squares) of one block
     (`trig`: cos and sin of the phase, if the caller has them)."""
-    n = len(t)
-    span = float(t[-1] - t[0])
-    if not span > 0:
-        return None
-    fs = (n - 1) / span
-    f0 = float(phase[-1] - phase[0]) / span / (2.0 * math.pi)
-    df = fs / n
-    f_hi = min(fs / 8.0, 16.0 * f0, (n // 2) * df)  # (the bins of a real FFT of n samples end at n/2)
-    _, nbins = band_power(np.zeros(0, np.complex128), 1.0, df, f_hi, f0, EDGE_BINS)
-    if nbins < MIN_BINS:
-        return None
+    t, phase, a = (np.asarray(x, dtype=np.float64) for x in (t, phase, a))
     c, sn = (np.cos(phase), np.sin(phase)) if trig is None else trig
-    lay = _fit_layout()
-    r = fit_residual(c, sn, a - a[0], lay.m_x, lay.m_q, lay.r_x, lay.r_q, lay.binom)
-    if r is None:
-        return None
-    w, ww = _hann(n)
-    psum, nbins = band_power(np.fft.rfft(w * r), ww, df, f_hi, f0, EDGE_BINS)
-    return psum, nbins, float(r @ r)
+    ok, psum, bins, rss = _measure(t, phase, a, c, sn, np.zeros(len(t), np.bool_), np.zeros(1, np.int64), len(t),
+                                   False)  # fmt: skip
+    return (float(psum[0]), int(bins[0]), float(rss[0])) if ok[0] else None
 
 
 def _blocks(buf, size: int, first_pos: int, t_lo: float, t_hi: float, stall_rate: float) -> tuple[list[_Block], int]:
@@ -140,26 +138,18 @@ def _blocks(buf, size: int, first_pos: int, t_lo: float, t_hi: float, stall_rate
     [t_lo, t_hi]; and the stream position after the last block looked at."""
     s = buf.samples
     origin, n = s.origin, len(s)
-    t, ph, a, bad = s.t, s.phase, s.a, s.bad
+    t = s.t
     i_lo = int(np.searchsorted(t, t_lo, side="left"))
     first = max(first_pos, -(-(origin + i_lo) // size) * size)
-    out: list[_Block] = []
-    p = first
-    while p + size <= origin + n:
-        i = p - origin
-        tb = t[i : i + size]
-        if tb[-1] > t_hi:
-            break
-        p += size
-        pb = ph[i : i + size]
-        if bad[i : i + size].any() or np.max(np.diff(tb)) > buf.max_gap_s:
-            continue
-        if (pb[-1] - pb[0]) / max(tb[-1] - tb[0], 1e-12) < stall_rate:
-            continue
-        got = block_stats(tb, pb, a[i : i + size], (s.cos[i : i + size], s.sin[i : i + size]))
-        if got is not None:
-            out.append(_Block(float(tb[0]), float(tb[-1]), got[0], got[1], got[2], size))
-    return out, p
+    starts = np.arange(first - origin, n - size + 1, size, dtype=np.int64)  # complete blocks, fixed in the stream
+    starts = starts[: int(np.searchsorted(t[starts + size - 1], t_hi, side="right"))] if len(starts) else starts
+    after = first + len(starts) * size
+    if not len(starts):
+        return [], after
+    ok, psum, bins, rss = _measure(t, s.phase, s.a, s.cos, s.sin, s.bad, starts, size, True, buf.max_gap_s,
+                                   stall_rate)  # fmt: skip
+    used = zip(starts[ok].tolist(), psum.tolist(), bins.tolist(), rss.tolist(), strict=True)
+    return [_Block(float(t[i]), float(t[i + size - 1]), p, b, r, size) for i, p, b, r in used], after
 
 
 class NoiseCorrelation:
