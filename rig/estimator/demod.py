@@ -73,12 +73,17 @@ def _trig_table() -> tuple[np.ndarray, np.ndarray]:
     return np.cos(ang), np.sin(ang)
 
 
+def trig_table() -> tuple[float, np.ndarray, np.ndarray]:
+    """(counts per radian, cos, sin of every encoder count): the table cos_sin looks in."""
+    return ANGLE_COUNTS / TWO_PI, *_trig_table()
+
+
 def cos_sin(angle: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """cos and sin of encoder angles (rad). Angles that are whole encoder counts (as every
     decoded sample's is) are looked up in a table of the same values, ~15x faster than
     evaluating them; any other angle is evaluated."""
     angle = np.asarray(angle, dtype=np.float64)
-    c, s, ok = table_cos_sin(angle, ANGLE_COUNTS / TWO_PI, *_trig_table())
+    c, s, ok = table_cos_sin(angle, *trig_table())
     return (c, s) if ok else (np.cos(angle), np.sin(angle))
 
 
@@ -143,22 +148,6 @@ class LsResult:
     h_f1: np.ndarray  # (H^T H)^-1 diagonal for f1, f2: the Cramér–Rao bound is sigma^2 times this
     h_f2: np.ndarray
     cov_f12: np.ndarray  # covariance of f1 and f2 (the fit's own)
-
-
-def _window_sums(cols: np.ndarray, i0: np.ndarray, i1: np.ndarray, axis: int = 0, padded: bool = False) -> np.ndarray:
-    """Sum of cols[i0:i1] (samples along `axis`, 0 or 1) per window, each summed on its
-    own (np.add.reduceat): a window's sums depend only on its samples, never on where
-    the arrays begin. Returns (windows, columns). `padded`: the last sample of cols is
-    already a spare zero (windows may end there)."""
-    if not padded:
-        pad = np.zeros((1, cols.shape[1]) if axis == 0 else (cols.shape[0], 1))
-        cols = np.concatenate((cols, pad), axis=axis)
-    idx = np.empty(2 * len(i0), dtype=np.intp)
-    idx[0::2], idx[1::2] = i0, i1
-    out = np.add.reduceat(cols, idx, axis=axis)
-    out = out[0::2] if axis == 0 else out[:, 0::2].T
-    out[i1 <= i0] = 0.0
-    return out
 
 
 def least_squares(

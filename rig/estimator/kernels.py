@@ -565,6 +565,65 @@ def band_powers(spec, norm, fit, edge):
     return psum, bins
 
 
+ROW_BLOCK = 16  # output rows per block, fixed on the output grid (still_windows)
+
+
+@njit(cache=True, nogil=True)
+def still_windows(cols, starts, ends, row0, n, kw2, still_f, still_w):
+    """Stillness of each window of n output rows [starts[j], ends[j]) (online._calibrate).
+    cols (m, 23) per row: the 6 values (fused f, each disc's rest-bias estimate) less a
+    reference, their squares, 1 where the row is not ok, the 10 noise figures. A window's
+    sums are its head, whole ROW_BLOCK-row blocks fixed on the output grid (row r is grid
+    row row0 + r) and its tail, so they do not depend on how the rows came in blocks.
+    Returns mean (of the 6), noise (mean of the 10) and still: no bad row, the std of each
+    fused axis within still_f + 3 noise, of each disc's term within still_w 2k w + 3 noise."""
+    m, ncol = cols.shape
+    e0 = (-row0) % ROW_BLOCK
+    nb = max((m - e0) // ROW_BLOCK, 0)
+    blocks = np.zeros((nb, ncol))
+    for b in range(nb):
+        for r in range(e0 + b * ROW_BLOCK, e0 + (b + 1) * ROW_BLOCK):
+            for c in range(ncol):
+                blocks[b, c] += cols[r, c]
+    w = len(starts)
+    mean = np.empty((w, 6))
+    noise = np.empty((w, 10))
+    still = np.zeros(w, np.bool_)
+    acc = np.empty(ncol)
+    for j in range(w):
+        lo, hi = starts[j], ends[j]
+        ja = max(-((e0 - lo) // ROW_BLOCK), 0)
+        jb = min((hi - e0) // ROW_BLOCK, nb) if hi >= e0 else 0
+        acc[:] = 0.0
+        if jb > ja:
+            for r in range(lo, e0 + ja * ROW_BLOCK):
+                for c in range(ncol):
+                    acc[c] += cols[r, c]
+            for b in range(ja, jb):
+                for c in range(ncol):
+                    acc[c] += blocks[b, c]
+            for r in range(e0 + jb * ROW_BLOCK, hi):
+                for c in range(ncol):
+                    acc[c] += cols[r, c]
+        else:
+            for r in range(lo, hi):
+                for c in range(ncol):
+                    acc[c] += cols[r, c]
+        ok = acc[12] == 0.0
+        for c in range(10):
+            noise[j, c] = acc[13 + c] / n
+        lim_f = still_f + 3 * noise[j, 3]
+        for c in range(6):
+            mu = acc[c] / n
+            mean[j, c] = mu
+            sd = np.sqrt(max(acc[6 + c] / n - mu * mu, 0.0))
+            lim = lim_f if c < 3 else still_w * (kw2[c - 3] * noise[j, 7 + c - 3]) + 3 * noise[j, c - 3]
+            if not sd <= lim:
+                ok = False
+        still[j] = ok
+    return mean, noise, still
+
+
 @njit(cache=True, nogil=True)
 def _mean_of_finite(x, r, b, have, seen_by):
     """Mean of the finite x[r, disc, slot] over the components that see body axis b."""
@@ -756,6 +815,24 @@ def table_cos_sin(angle, scale, cos_t, sin_t):
         c[i] = cos_t[np.int64(j)]
         s[i] = sin_t[np.int64(j)]
     return c, s, True
+
+
+@njit(cache=True, nogil=True)
+def ingest_angles(angle, t, prev_angle, prev_t, prev_turns, has_prev, rate_hint, scale, cos_t, sin_t, phase, c, s):
+    """New samples of a disc: the unwrapped phase (unwrap_turns; rate_hint NaN: none) and
+    cos and sin of the angle, looked up in the table of encoder counts when every angle is
+    a whole count (table_cos_sin), else evaluated; written into phase, c, s. Returns the
+    whole turns at the last sample."""
+    turns = unwrap_turns(angle, t, prev_angle, prev_t, prev_turns, has_prev, rate_hint)
+    ct, st, table = table_cos_sin(angle, scale, cos_t, sin_t)
+    two_pi = 2.0 * np.pi
+    for i in range(len(angle)):
+        phase[i] = angle[i] + two_pi * turns[i]
+        if table:
+            c[i], s[i] = ct[i], st[i]
+        else:
+            c[i], s[i] = np.cos(angle[i]), np.sin(angle[i])
+    return turns[-1] if len(turns) else prev_turns
 
 
 _warm = False

@@ -39,8 +39,19 @@ import numpy as np
 
 from ..nodes import NodeSamples
 from ..protocol.messages import DeviceInfo
-from .demod import ANCHOR_S, TWO_PI, FourPointResult, _window_sums, cos_sin, four_point, least_squares, unwrap_turns
-from .kernels import DISC_COLS, LS_COLS, SEEN_BY, attitude_steps, disc_rows, equal_means, fuse, gyro_free_rates
+from .demod import ANCHOR_S, FourPointResult, four_point, least_squares, trig_table
+from .kernels import (
+    DISC_COLS,
+    LS_COLS,
+    SEEN_BY,
+    attitude_steps,
+    disc_rows,
+    equal_means,
+    fuse,
+    gyro_free_rates,
+    ingest_angles,
+    still_windows,
+)
 from .noise import NoiseCorrelation
 
 # Body axis -> the (disc axis, component) pairs that see it. Disc about Z sees
@@ -154,15 +165,9 @@ class _Samples:
     def __len__(self) -> int:
         return self._hi - self._lo
 
-    def append(
-        self,
-        t: np.ndarray,
-        t_dev: np.ndarray,
-        phase: np.ndarray,
-        a: np.ndarray,
-        bad: np.ndarray,
-        trig: tuple[np.ndarray, np.ndarray],
-    ) -> None:
+    def extend(self, t: np.ndarray, t_dev: np.ndarray, a: np.ndarray, bad: np.ndarray) -> slice:
+        """Append samples; returns where they went, for their phase, cos and sin to be
+        written in place (kernels.ingest_angles)."""
         n, m = len(t), self._hi - self._lo
         if self._hi + n > len(self._t):  # new arrays: views handed out earlier stay intact
             cap = max(2 * (m + n), 4096)
@@ -173,9 +178,9 @@ class _Samples:
                 setattr(self, name, new)
             self._lo, self._hi = 0, m
         sl = slice(self._hi, self._hi + n)
-        self._t[sl], self._t_dev[sl], self._phase[sl], self._a[sl], self._bad[sl] = t, t_dev, phase, a, bad
-        self._cos[sl], self._sin[sl] = trig
+        self._t[sl], self._t_dev[sl], self._a[sl], self._bad[sl] = t, t_dev, a, bad
         self._hi += n
+        return sl
 
     def drop(self, n: int) -> None:
         n = min(n, self._hi - self._lo)
@@ -369,11 +374,15 @@ class OnlineEstimator:
         # Unwrapped, and the rate that guides it across gaps measured, on the node's own clock:
         # host times bunch up in a backlog (a host joining a streaming rig) and the turns a
         # gap held would be miscounted, a disc rate 2 pi / window off in every window over it.
-        hint = buf.rate if math.isfinite(buf.rate) else None
-        turns = unwrap_turns(ns.angle, ns.t_dev, buf.last_angle, buf.last_turns, buf.last_t_dev, hint)
-        buf.last_angle, buf.last_turns, buf.last_t_dev = float(ns.angle[-1]), int(turns[-1]), float(ns.t_dev[-1])
-        phase = ns.angle + TWO_PI * turns
-        buf.samples.append(ns.t, ns.t_dev, phase, ns.accel, ns.bad, cos_sin(ns.angle))
+        s = buf.samples
+        sl = s.extend(ns.t, ns.t_dev, ns.accel, ns.bad)
+        has_prev = buf.last_angle is not None
+        last_turns = ingest_angles(np.asarray(ns.angle, np.float64), s._t_dev[sl],
+                                   buf.last_angle if has_prev else 0.0,
+                                   buf.last_t_dev if has_prev and buf.last_t_dev is not None else 0.0,
+                                   buf.last_turns, has_prev, buf.rate, *trig_table(), s._phase[sl], s._cos[sl],
+                                   s._sin[sl])  # fmt: skip
+        buf.last_angle, buf.last_turns, buf.last_t_dev = float(ns.angle[-1]), int(last_turns), float(ns.t_dev[-1])
         t, ph = buf.samples.t_dev, buf.phase
         n = min(len(t), 64)
         if n >= 2 and t[-1] > t[-n]:
@@ -608,17 +617,11 @@ class OnlineEstimator:
         filled = np.where(np.isfinite(vals), vals, 0.0)
         ref = filled[starts[0]]
         z = filled - ref
-        sums = _window_sums(np.column_stack([z, z * z, (~okr).astype(np.float64)]), starts, ends)
-        mean = sums[:, :6] / n
-        var = np.maximum(sums[:, 6:12] / n - mean**2, 0.0)
-        std = np.sqrt(var)
-        nbad = sums[:, 12]
         sdw = np.where(np.isfinite(rows["sd"]), rows["sd"], 0.0)
-        noise = _window_sums(sdw, starts, ends) / n  # mean noise over each window
-        kw = np.array([2 * self.discs[a].k_eff for a in range(3)]) * noise[:, 7:10]  # d(dc)/dW
-        lim_f = self.still_f + 3 * noise[:, 3:4]
-        lim_x = self.still_w * kw + 3 * noise[:, :3]
-        still = (nbad == 0) & np.all(std[:, :3] <= lim_f, axis=1) & np.all(std[:, 3:] <= lim_x, axis=1)
+        cols = np.column_stack([z, z * z, (~okr).astype(np.float64), sdw])
+        kw2 = np.array([2 * self.discs[a].k_eff for a in range(3)])  # d(dc)/dW per unit disc rate
+        row0 = int(round(float(rows["t"][0]) / self.dt_out))
+        mean, noise, still = still_windows(cols, starts, ends, row0, n, kw2, self.still_f, self.still_w)
         # Windows may not overlap a period already used; then the first in order wins,
         # and further ones must start after it.
         t_rows = rows["t"]
