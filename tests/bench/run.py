@@ -132,12 +132,17 @@ def bench_throughput(seconds: float) -> dict:
 
     res["estimator"] = samples / best_of(estimate)
 
+    # ... and in 1 s blocks, as the node tracker hands them over at 1 s reads (replay, a host
+    # that fell behind): a second of samples per disc, a second of output per update.
+    dec, tr = UartDecoder(columnar=True), NodeTracker()
+    bulk_blocks = [tr.ingest(dec.feed(data, t), t) for data, t in bulk]
+
     def estimate_bulk():
         est = OnlineEstimator()
-        for nss, _ in blocks:
+        for nss in bulk_blocks:
             for ns in nss:
                 est.add(ns, infos[ns.node])
-            est.update(200)  # a replay computes a second of output at a time
+            est.update(10)
         est.update(1)
 
     res["estimator_bulk"] = samples / best_of(estimate_bulk)
