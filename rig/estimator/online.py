@@ -210,15 +210,6 @@ class _DiscBuffer:
     a = property(lambda self: self.samples.a)
     bad = property(lambda self: self.samples.bad)
 
-    def angle_offset(self, rate: np.ndarray) -> np.ndarray:
-        """Sensitive-axis angle minus encoder angle, at the instant a value describes.
-
-        The value describes t - filter_delay; the angle read at t is the true
-        angle at t - encoder_latency; the axis sits mount_angle past the encoder zero.
-        """
-        i = self.info
-        return i.mount_angle_rad + rate * (i.encoder_latency_s - i.filter_delay_s)
-
     @property
     def k_eff(self) -> float:
         """The radius the DC term sees: r cos(mount) cos(tilt)."""
@@ -228,12 +219,6 @@ class _DiscBuffer:
     @property
     def max_gap_s(self) -> float:
         return 3.0 / self.info.odr_hz
-
-
-def _rotate(a: np.ndarray, b: np.ndarray, c: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Coefficients fitted against the encoder angle -> against the sensitive axis angle
-    (c, s: cos and sin of the angle between the two)."""
-    return a * c - b * s, a * s + b * c
 
 
 def qmul(p: np.ndarray, q: np.ndarray) -> np.ndarray:
@@ -458,6 +443,9 @@ class OnlineEstimator:
             fp_c, fp_ok = np.zeros(0, np.int64), np.zeros(0, np.bool_)
         else:
             fp_t, fp_c, fp_v, fp_ok = fp.t - info.filter_delay_s, fp.component, fp.value, fp.valid
+        # Sensitive-axis angle minus encoder angle, at the instant a value describes: the value
+        # describes t - filter_delay, the angle read at t is the true angle at t - encoder_latency,
+        # and the axis sits mount_angle past the encoder zero: mount + rate * (latency - delay).
         d = disc_rows(t_out, ls_cols, ls.valid, fp_t, fp_c, fp_v, fp_ok, info.mount_angle_rad,
                       info.encoder_latency_s - info.filter_delay_s, info.tilt_rad, float(self.stall_rate),
                       buf.a_ref, self.fp_interp == "nearest")  # fmt: skip
