@@ -11,6 +11,7 @@ With `off = t_host - t_device` at one instant:
 Per bin of device time the tightest bounds are kept; the bin's offset is the
 middle of [lower, upper] when both exist (the two-way, NTP/PX4-like
 estimate), else the upper bound (one-way: biased late by the smallest delay).
+Two-way bins whose bounds lie far wider apart than the others' are left out.
 A line through the recent bins gives offset and drift (crystal error); the
 bins' scatter about it is the residual, and half the bound gap the
 uncertainty. Everything depends only on the messages and their order, so a
@@ -26,6 +27,12 @@ from dataclasses import dataclass
 import numpy as np
 
 OUTLIER_S = 0.002  # a bin this far above the line was delayed throughout: left out of the fit
+# A two-way bin whose bounds lie more than this many times the median gap apart (and more than
+# LOOSE_MIN_S) says little where in between the offset is: left out of the fit. A host that
+# stalls between stamping a TIMESYNC_REQ and writing it (a first compile, a viewer starting)
+# gives such a bin; its midpoint, 68 ms off in one, tilted an 8 s line by ~8000 ppm.
+LOOSE_GAPS = 5.0
+LOOSE_MIN_S = 0.001
 MIN_DRIFT_SPAN_S = 8.0  # bins spanning less than this give an offset only, no drift
 
 
@@ -139,8 +146,13 @@ class ClockMap:
 
     def _fit(self) -> None:
         two_way = [b for b in self.bins if b.lower > -math.inf and b.lower <= b.upper]
-        gaps = [0.5 * (b.upper - b.lower) for b in two_way]
-        self.uncertainty = _mean(np.array(gaps)) if gaps else float("nan")
+        if two_way:
+            gaps = np.array([b.upper - b.lower for b in two_way])
+            loose = gaps > max(LOOSE_GAPS * float(np.median(gaps)), LOOSE_MIN_S)
+            two_way = [b for b, off in zip(two_way, loose.tolist(), strict=True) if not off]
+            self.uncertainty = 0.5 * _mean(gaps[~loose])
+        else:
+            self.uncertainty = float("nan")
         # One kind of bin per fit: two-way midpoints once there are enough of them, else
         # the upper bounds. Mixing them would move the line whenever the mix changes.
         midpoints = len(two_way) >= 4
