@@ -248,7 +248,7 @@ def cmd_replay(args) -> int:
     from .pipeline import Pipeline, replay_records
 
     if sum(bool(x) for x in (args.capture, args.raw_uart, args.can_log)) != 1:
-        raise UsageError("replay needs one of: a CAPTURE, --raw-uart FILE, --can-log FILE")
+        raise UsageError("replay takes exactly one of: a CAPTURE, --raw-uart FILE, --can-log FILE")
     if args.as_live and not args.capture:
         raise UsageError("--as-live needs a CAPTURE (only a capture records what the live run's queue dropped)")
     _writable(args.estimates, args.summary, args.rrd)
@@ -304,6 +304,8 @@ def cmd_replay(args) -> int:
     if pipeline.unaligned_time:
         print("note: a raw UART dump has no receive times; nodes are aligned on their first sample",
               file=sys.stderr)  # fmt: skip
+    if args.rrd:
+        _print_rrd(args.rrd)
     if damaged:
         print(f"rig replay: error: {damaged}", file=sys.stderr)
         return 1
@@ -438,9 +440,14 @@ def cmd_run(args) -> int:
               "and that the rig is powered and streaming", file=sys.stderr)  # fmt: skip
         return 1
     if args.rrd and sink is not None:
-        print(f"rerun recording: {Path(args.rrd).resolve()}")
-        print(f"open it with:    {shlex.quote(sys.executable)} -m rerun {shlex.quote(args.rrd)}")
+        _print_rrd(args.rrd)
     return 130 if interrupted else 0
+
+
+def _print_rrd(path: str) -> None:
+    """Where the recording is and how to open it (last, where the eye lands)."""
+    print(f"rerun recording: {Path(path).resolve()}")
+    print(f"open it with:    {shlex.quote(sys.executable)} -m rerun {shlex.quote(path)}")
 
 
 def _print_truth_summary(pipeline, rig, args) -> None:

@@ -90,8 +90,8 @@ CASES = [
     ("simulate --scenario static --duration 1 --out {tmp}/x.rigcap --config {bad_value}", "radius_m -0.005: must be"),
     ("simulate --scenario static --duration 1 --out {tmp}/x.rigcap --config {bad_batch}", "batch_size 500: 1..200"),
     # replay
-    ("replay", "replay needs one of"),
-    ("replay {tmp}/x.rigcap --raw-uart {tmp}/x.bin", "replay needs one of"),
+    ("replay", "replay takes exactly one of"),
+    ("replay {tmp}/x.rigcap --raw-uart {tmp}/x.bin", "replay takes exactly one of"),
     ("replay {tmp}/missing.rigcap", "missing.rigcap: no such file"),
     ("replay {tmp}/notacapture.rigcap", "not a rig capture"),
     ("replay {tmp}/future.rigcap", "capture format 0.3, this rig reads 0.1 to 0.2"),
