@@ -109,8 +109,11 @@ class CaptureReader:
             if len(size) < 4:
                 raise CaptureError(f"{self.path}: truncated in its header ({len(magic) + len(size)} bytes)")
             (n,) = struct.unpack("<I", size)
+            raw = fh.read(n)
+            if len(raw) < n:
+                raise CaptureError(f"{self.path}: truncated in its metadata ({len(raw)} of {n} bytes)")
             try:
-                self.meta = json.loads(fh.read(n))
+                self.meta = json.loads(raw)
             except json.JSONDecodeError as e:
                 raise CaptureError(f"{self.path}: metadata is damaged: {e}") from e
             self._start = fh.tell()

@@ -49,6 +49,7 @@ def _files(tmp):
     (tmp / "future.rigcap").write_bytes(b"RIGCAP\x00\x03" + b"\x02\x00\x00\x00{}")
     (tmp / "short.rigcap").write_bytes(b"RIGCAP\x00\x01\x10")
     (tmp / "badmeta.rigcap").write_bytes(b"RIGCAP\x00\x01" + b"\x05\x00\x00\x00{bad}")
+    (tmp / "cutmeta.rigcap").write_bytes(b"RIGCAP\x00\x01" + b'\x40\x00\x00\x00{"format": ')
     return tmp
 
 
@@ -97,6 +98,7 @@ CASES = [
     ("replay {tmp}/future.rigcap", "capture format 0.3, this rig reads 0.1 to 0.2"),
     ("replay {tmp}/short.rigcap", "short.rigcap"),
     ("replay {tmp}/badmeta.rigcap", "metadata is damaged"),
+    ("replay {tmp}/cutmeta.rigcap", "truncated in its metadata (11 of 64 bytes)"),
     ("replay --raw-uart {tmp}/missing.bin", "missing.bin: no such file"),
     ("replay --can-log {tmp}/missing.log", "missing.log: no such file"),
     ("replay --can-log {tmp}/candump.xyz", "candump.xyz"),
