@@ -97,10 +97,10 @@ def _prepare_estimator() -> None:
     th.start()
     th.join(1.0)
     if th.is_alive():
-        print("compiling the host's kernels (a machine's first run only; cached for later runs) ...",
+        print("loading the host's compiled kernels (a machine's first run compiles them, ~30 s; cached after) ...",
               file=sys.stderr)  # fmt: skip
         th.join()
-        print(f"compiled in {time.monotonic() - t:.0f} s", file=sys.stderr)
+        print(f"kernels ready in {time.monotonic() - t:.0f} s", file=sys.stderr)
 
 
 def _rerun_sink(args, default_rrd: str | None = None):
