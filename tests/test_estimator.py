@@ -363,27 +363,43 @@ def test_rates_stay_right_while_the_host_catches_a_late_clock_map_up():
 
 
 def test_warm_up_reaches_every_kernel_with_the_argument_types_real_data_has():
-    """A kernel first met with new argument types compiles then (seconds, while a live
-    link streams into an unread port): the warm-up must leave nothing to compile."""
-    from numba.core.registry import CPUDispatcher
+    """A kernel first met with new argument types (another dtype, a strided array) compiles
+    then: seconds, while a live link streams into an unread port (a receive-queue overrun
+    test once overran twice). The warm-up must leave nothing to compile: checked in a fresh
+    process (in this one, earlier tests may have compiled what the warm-up missed) over a
+    pipeline run of three nodes with a gap and a silent disc."""
+    import subprocess
+    import sys
 
-    from rig.emulator.config import default_rig
-    from rig.emulator.motion import Static
-    from rig.emulator.rig import EmulatedRig
-    from rig.estimator import kernels
-    from rig.pipeline import Pipeline, warm_up
-    from rig.protocol import kernels as protocol_kernels
-    from rig.protocol.uart import frame
+    script = """
+from numba.core.registry import CPUDispatcher
+import numpy as np
+from rig.emulator.config import default_rig
+from rig.emulator.motion import Static
+from rig.emulator.rig import EmulatedRig
+from rig.estimator import kernels
+from rig.pipeline import Pipeline, warm_up
+from rig.protocol import kernels as protocol_kernels
+from rig.protocol.uart import frame
 
-    warm_up()
-    compiled = {f"{mod.__name__}.{name}": f for mod in (kernels, protocol_kernels)
-                for name, f in vars(mod).items() if isinstance(f, CPUDispatcher)}  # fmt: skip
-    before = {name: len(f.signatures) for name, f in compiled.items()}
-    rig = EmulatedRig(default_rig(), Static(10.0, -5.0), seed=3)
-    p = Pipeline()
-    for t in np.arange(0.25, 3.01, 0.25):
-        p.feed_uart(b"".join(frame(em.message) for em in rig.advance(t)), float(t))
-    p.finish()
-    assert len(p.estimates()) > 300 and p.estimator.discs[0].cal.b  # through a still period
-    after = {name: len(f.signatures) for name, f in compiled.items()}
-    assert after == before, {name: (before[name], after[name]) for name in after if after[name] != before[name]}
+warm_up()
+compiled = {f"{m.__name__}.{n}": f for m in (kernels, protocol_kernels)
+            for n, f in vars(m).items() if isinstance(f, CPUDispatcher)}
+before = {name: len(f.signatures) for name, f in compiled.items()}
+rig = EmulatedRig(default_rig(), Static(10.0, -5.0), seed=3)
+p = Pipeline()
+for t in np.arange(0.25, 4.01, 0.25):
+    ems = rig.advance(t)
+    if 2.0 < t <= 2.5:  # a gap on every disc, then disc 3 silent for a while
+        continue
+    if 2.5 < t <= 3.25:
+        ems = [em for em in ems if em.node != 3]
+    p.feed_uart(b"".join(frame(em.message) for em in ems), float(t))
+p.finish()
+assert len(p.estimates()) > 300 and p.estimator.discs[0].cal.b  # through a still period
+after = {name: len(f.signatures) for name, f in compiled.items()}
+print({name: (before[name], after[name]) for name in after if after[name] != before[name]})
+"""
+    out = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=600)
+    assert out.returncode == 0, out.stderr[-2000:]
+    assert out.stdout.strip() == "{}", out.stdout  # (kernel: (signatures after the warm-up, after the run))

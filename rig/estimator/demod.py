@@ -258,5 +258,5 @@ def four_point(
     kk, rows, valid = four_point_rows(t, np.asarray(phi, np.float64), np.asarray(a, np.float64),
                                       np.asarray(bad, np.bool_), max_gap_s,
                                       t if t_rate is None else np.asarray(t_rate, np.float64))  # fmt: skip
-    return FourPointResult(t=rows[:, 0], component=kk % 2, value=rows[:, 1], dc=rows[:, 2], valid=valid, k=kk,
-                           rate=rows[:, 3])  # fmt: skip
+    cols = rows.T.copy()  # contiguous columns: what the compiled loops downstream are built for
+    return FourPointResult(t=cols[0], component=kk % 2, value=cols[1], dc=cols[2], valid=valid, k=kk, rate=cols[3])

@@ -17,6 +17,8 @@ file (`cache=True`), so only the first run on a machine pays the compile;
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numba import njit
 
@@ -864,3 +866,5 @@ def warm_up() -> None:
                              np.zeros(n, np.bool_)[part], 0)  # fmt: skip
             est.add(ns, info)
         est.update(1)
+    # Reached from Python too, by the calibration's segment extraction (live) and characterize.
+    unwrap_turns(t * rate % (2 * np.pi), t, 0.0, 0.0, 0, False, math.nan)

@@ -200,8 +200,11 @@ class SampleBatches:
         return len(self.t_host)
 
     def __getitem__(self, part: slice | np.ndarray) -> SampleBatches:
-        """The messages a slice or an index array picks (records shared, not copied)."""
-        return SampleBatches(self.head[:, part], self.records, self.t_host[part])
+        """The messages a slice or an index array picks (records shared, not copied). Each
+        header row stays contiguous (an index array along the columns would give strided
+        rows, and the compiled loops would meet a second argument type: a compile mid-run)."""
+        head = self.head[:, part] if isinstance(part, slice) else np.ascontiguousarray(self.head[:, part])
+        return SampleBatches(head, self.records, self.t_host[part])
 
     @classmethod
     def of(cls, batches: list[SampleBatch]) -> SampleBatches:
