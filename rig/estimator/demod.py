@@ -23,7 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from ..protocol.messages import ANGLE_COUNTS
-from .kernels import LS_COLS, four_point_rows, ls_rows, table_cos_sin, window_bounds, window_sums
+from .kernels import LS_COLS, four_point_rows, ls_rows, window_bounds, window_sums
 from .kernels import unwrap_turns as _unwrap_kernel
 
 TWO_PI = 2.0 * math.pi
@@ -74,17 +74,10 @@ def _trig_table() -> tuple[np.ndarray, np.ndarray]:
 
 
 def trig_table() -> tuple[float, np.ndarray, np.ndarray]:
-    """(counts per radian, cos, sin of every encoder count): the table cos_sin looks in."""
+    """(counts per radian, cos, sin of every encoder count): the table kernels.ingest_angles
+    looks a new sample's cos and sin up in (whole encoder counts, as every decoded
+    sample's angle is: ~15x faster than evaluating them)."""
     return ANGLE_COUNTS / TWO_PI, *_trig_table()
-
-
-def cos_sin(angle: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """cos and sin of encoder angles (rad). Angles that are whole encoder counts (as every
-    decoded sample's is) are looked up in a table of the same values, ~15x faster than
-    evaluating them; any other angle is evaluated."""
-    angle = np.asarray(angle, dtype=np.float64)
-    c, s, ok = table_cos_sin(angle, *trig_table())
-    return (c, s) if ok else (np.cos(angle), np.sin(angle))
 
 
 # Model columns: (g, m) = g(phi) * tau^m, g in {c, s, 1}; tau = time from the window centre.
@@ -188,7 +181,7 @@ def least_squares(
     or at the first sample there is.
     `t_rate`: the sample times the disc rate is measured against, if not `t`
     (the node's own clock: free of the steps and slewing of a host-time map).
-    `trig`: cos and sin of phi, if the caller has them (cos_sin: computed once per sample).
+    `trig`: cos and sin of phi, if the caller has them (the estimator: computed once per sample).
     """
     model = model or ("trend" if trend else "const")
     if model not in MODELS:
